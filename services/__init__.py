@@ -1,0 +1,1 @@
+"""The Keyprint services: api (FastAPI), worker (Celery + the geometry cores), printer (daemon + Marlin link)."""

@@ -1,0 +1,1 @@
+"""Code the Keyprint services have in common: settings, database, schemas, errors."""

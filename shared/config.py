@@ -1,0 +1,48 @@
+"""Settings in one typed place: every knob is a ``KEYPRINT_`` environment variable.
+
+Build them once (``get_settings()``) at a service's edge and pass them in; the pure cores never
+read settings.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="KEYPRINT_", extra="ignore")
+
+    data_dir: Path = Field(default=Path("./data"), description="SQLite database and all artifacts")
+    database_url: str | None = Field(
+        default=None, description="any SQLAlchemy URL; default SQLite in the data dir"
+    )
+    broker_url: str | None = Field(
+        default=None, description="Celery broker; default an embedded SQLite broker in the data dir"
+    )
+    max_upload_mb: float = Field(default=25.0, gt=0)
+    max_megapixels: float = Field(default=100.0, gt=0)
+
+    @field_validator("data_dir")
+    @classmethod
+    def _absolute(cls, v: Path) -> Path:
+        return v.expanduser().resolve()
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_dir / 'keyprint.db'}"
+
+    @property
+    def resolved_broker_url(self) -> str:
+        return self.broker_url or f"sqla+sqlite:///{self.data_dir / 'broker.db'}"
+
+    def ensure_dirs(self) -> None:
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,1 @@
+"""Pydantic schemas the services agree on (blanks, annotations, ...)."""
