@@ -1,0 +1,1 @@
+"""The FastAPI job service: routers per resource, dependencies for auth and sessions."""

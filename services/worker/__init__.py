@@ -1,0 +1,1 @@
+"""Celery workers and the pure geometry cores they run (reconstruction, slicing)."""

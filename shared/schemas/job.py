@@ -1,0 +1,167 @@
+"""Jobs and printers as every service sees them: the API's responses, the SSE events, the daemon's reports.
+
+This is the contract between the API, the workers, the printer daemons and the dashboard.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from enum import Enum
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+
+class JobStatus(str, Enum):
+    submitted = "submitted"
+    reconstructing = "reconstructing"
+    slicing = "slicing"
+    ready = "ready"  # sliced; awaits an operator's approval
+    queued = "queued"  # approved; waits for its printer's daemon to claim it
+    printing = "printing"
+    paused = "paused"
+    completed = "completed"
+    failed = "failed"
+    cancelled = "cancelled"
+    interrupted = "interrupted"  # cut off by a disconnect, reset or dead daemon: never resumed silently
+
+    @property
+    def terminal(self) -> bool:
+        return self in TERMINAL
+
+
+TERMINAL = frozenset({JobStatus.completed, JobStatus.failed, JobStatus.cancelled, JobStatus.interrupted})
+
+ARTIFACTS = (
+    "key.stl",
+    "points.ply",
+    "curves.json",
+    "rectified.png",
+    "overlay.png",
+    "key.gcode",
+    "report.json",
+)
+
+
+class PrinterState(str, Enum):
+    offline = "offline"
+    connecting = "connecting"
+    operational = "operational"
+    printing = "printing"
+    paused = "paused"
+    cancelling = "cancelling"
+    error = "error"
+
+
+class PrinterCommand(str, Enum):
+    pause = "pause"
+    resume = "resume"
+    cancel = "cancel"
+    emergency_stop = "emergency-stop"
+
+
+class Temperature(BaseModel):
+    actual: float | None = None  # °C
+    target: float | None = None  # °C
+
+
+class Temperatures(BaseModel):
+    tool: Temperature = Field(default_factory=Temperature)
+    bed: Temperature = Field(default_factory=Temperature)
+
+
+class PrintProgress(BaseModel):
+    lines_sent: int = 0
+    lines_total: int = 0
+    bytes_sent: int = 0
+    bytes_total: int = 0
+    percent: float = 0.0  # 0..100, by bytes of the file
+    layer: int | None = None
+    layers: int | None = None
+    elapsed_s: float = 0.0
+    eta_s: float | None = None  # from the file's time estimate, scaled by progress
+    resends: int = 0
+
+
+class StageTimes(BaseModel):
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+
+
+class JobMetrics(BaseModel):
+    px_per_mm: float | None = None
+    volume_mm3: float | None = None
+    print_time_s: float | None = None  # the slicer's estimate
+    filament_mm: float | None = None
+    filament_g: float | None = None
+    layers: int | None = None
+    actual_print_s: float | None = None
+    confidence: float | None = None  # lowest corner/curve confidence, when automatic
+
+
+class JobPublic(BaseModel):
+    id: str
+    status: JobStatus
+    blank: str
+    owner: str  # the token's name
+    printer: str | None = None  # the printer asked for on approval, then the one printing it
+    created_at: datetime
+    updated_at: datetime
+    stages: dict[str, StageTimes] = Field(default_factory=dict)  # keyed by JobStatus value
+    error: str | None = None
+    metrics: JobMetrics = Field(default_factory=JobMetrics)
+    progress: PrintProgress | None = None
+    artifacts: list[str] = Field(default_factory=list)
+    attempts: int = 0
+
+
+class JobList(BaseModel):
+    items: list[JobPublic]
+    total: int
+    limit: int
+    offset: int
+
+
+class PrinterPublic(BaseModel):
+    name: str
+    state: PrinterState
+    temperatures: Temperatures = Field(default_factory=Temperatures)
+    job_id: str | None = None
+    progress: PrintProgress | None = None
+    firmware: str | None = None
+    port: str | None = None
+    last_seen: datetime | None = None
+    error: str | None = None
+
+
+class PrinterStatusReport(BaseModel):
+    """What a printer daemon posts at >= 1 Hz (``POST /api/printers/{name}/status``)."""
+
+    state: PrinterState
+    temperatures: Temperatures = Field(default_factory=Temperatures)
+    job_id: str | None = None
+    progress: PrintProgress | None = None
+    firmware: str | None = None
+    error: str | None = None
+
+
+class PrinterStatusReply(BaseModel):
+    """The API's answer: control commands the operator issued since the last report."""
+
+    commands: list[PrinterCommand] = Field(default_factory=list)
+
+
+class PrintResult(BaseModel):
+    """How a print ended (``POST /api/jobs/{id}/print-result``, printer token)."""
+
+    result: Literal["completed", "failed", "cancelled", "interrupted"]
+    reason: str | None = None
+    elapsed_s: float | None = None
+
+
+class Event(BaseModel):
+    """One Server-Sent Event of ``GET /api/events``: ``event: <kind>``, ``id: <id>``, ``data: <data JSON>``."""
+
+    id: int
+    kind: Literal["job", "printer"]
+    data: dict
