@@ -1,0 +1,240 @@
+"""Photo + annotations + blank → key.stl and its companions: the stages run in order, timed.
+
+``reconstruct`` is pure (arrays in, arrays out); ``reconstruct_to_dir`` decodes the photo, runs it,
+encodes every output and moves them into OUTDIR together (``shared.files.staged_outputs``), so a
+failure at any point leaves no file of this run behind. Every check on the input (corners, curves,
+resolution) runs before the first expensive stage, so bad input is refused quickly.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.worker.reconstruct import curves as curves_mod
+from services.worker.reconstruct import homography as hg
+from services.worker.reconstruct import mesh as mesh_mod
+from services.worker.reconstruct import overlay as overlay_mod
+from services.worker.reconstruct import rectify as rectify_mod
+from services.worker.reconstruct import sections as sections_mod
+from services.worker.reconstruct.photo import PhotoInfo, load_photo_with_info
+from shared.errors import UserError
+from shared.files import staged_outputs
+from shared.schemas.annotations import Annotations
+from shared.schemas.blank import BlankSpec
+
+OUTPUT_FILES = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
+
+
+@dataclass(frozen=True)
+class ReconstructOptions:
+    """Knobs of a run (mm, px). The defaults are what the CLI and the job service use."""
+
+    px_per_mm: float | None = None  # rectified.png resolution; None: the photo's own, capped
+    step_mm: float = curves_mod.DEFAULT_STEP_MM  # the paper's s
+    point_spacing_mm: float = sections_mod.DEFAULT_POINT_SPACING_MM  # along each section
+    handle_pitch_mm: float = sections_mod.DEFAULT_HANDLE_PITCH_MM  # between handle sections
+    margin_mm: float = rectify_mod.DEFAULT_MARGIN_MM  # around the blade in rectified.png
+    outside_tolerance_mm: float = curves_mod.OUTSIDE_TOLERANCE_MM
+    max_megapixels: float = 100.0  # photo size limit, checked from the header
+    overlay_max_side: int = overlay_mod.DEFAULT_MAX_SIDE  # px
+    png_compression: int = 1  # zlib level 0-9: 1 is ~5x faster than the default 3 on photos
+
+    def __post_init__(self) -> None:
+        bounds = {
+            "step_mm": (0.001, 1.0), "point_spacing_mm": (0.005, 5.0), "handle_pitch_mm": (0.01, 50.0),
+            "margin_mm": (0.0, 50.0), "outside_tolerance_mm": (0.0, 10.0), "max_megapixels": (0.01, 1e4),
+            "overlay_max_side": (16, 100_000), "png_compression": (0, 9),
+        }
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "px_per_mm":
+                if v is not None and not (np.isfinite(v) and v > 0):
+                    raise UserError(f"px_per_mm must be a positive number, not {v}")
+                continue
+            lo, hi = bounds[f.name]
+            if not (np.isfinite(v) and lo <= v <= hi):
+                raise UserError(f"{f.name} must lie in [{lo:g}, {hi:g}], not {v}")
+
+
+@dataclass
+class Reconstruction:
+    """Everything a run computed, in memory (mm, blade frame; px in the photo)."""
+
+    blank: BlankSpec
+    homography: np.ndarray  # (3, 3) photo px → blade mm
+    corners_px: np.ndarray  # (4, 2) O, P, R, Q
+    photo_px_per_mm: float  # the photo's resolution on the blade
+    layout: rectify_mod.RectifiedLayout
+    rectified: np.ndarray  # (rows, cols, 3) uint8 BGR
+    overlay: np.ndarray  # (h', w', 3) uint8 BGR, scaled copy of the photo
+    curves: curves_mod.RefinedCurves
+    points: np.ndarray  # (n, 3) mm
+    mesh: mesh_mod.KeyMesh
+    mesh_info: dict
+    analytic_volume_mm3: float
+    timings: dict[str, float] = field(default_factory=dict)  # stage → seconds
+    warnings: list[str] = field(default_factory=list)
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
+
+
+def _clicks(annotations: Annotations) -> dict[str, np.ndarray | None]:
+    c = annotations.curves
+    out: dict[str, np.ndarray | None] = {"upper": None, "lower": None}
+    if c is not None:
+        for name in out:
+            pts = getattr(c, name)
+            out[name] = None if pts is None else np.asarray(pts, float).reshape(-1, 2)
+    return out
+
+
+def reconstruct(image: np.ndarray, annotations: Annotations, blank: BlankSpec,
+                options: ReconstructOptions | None = None) -> Reconstruction:
+    """Run every stage on a decoded photo (h, w, 3) uint8; ``UserError`` for unusable input."""
+    opt = options or ReconstructOptions()
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    if annotations.blank != blank.name:
+        warnings.append(f"the annotations name blank {annotations.blank!r}; reconstructed with {blank.name!r}")
+
+    with _timed(timings, "homography"):
+        quad = hg.corner_array(annotations.corners)
+        hg.validate_corners(quad)
+        t = hg.fit_homography(quad, hg.blade_rectangle(blank.length, blank.width))
+        photo_k = hg.pixels_per_mm(quad, blank.length, blank.width)
+        if hg.is_mirrored(quad):
+            warnings.append(
+                "corners run O → P → R → Q the way a mirror image does: either O/Q and P/R are "
+                "swapped or the photo is mirrored, and the key will be the mirror image"
+            )
+        h, w = image.shape[:2]
+        outside = [n for n, p in zip(hg.CORNER_NAMES, quad, strict=True)
+                   if not (0 <= p[0] <= w - 1 and 0 <= p[1] <= h - 1)]
+        if outside:
+            warnings.append(f"corner{'s' if len(outside) > 1 else ''} {', '.join(outside)} outside the photo")
+
+    clicks = _clicks(annotations)
+    with _timed(timings, "curves"):
+        curves = curves_mod.extract_curves(t, clicks, blank, opt.step_mm, opt.outside_tolerance_mm)
+        unused = [n for n, v in clicks.items() if v is not None and n not in blank.cut.curves]
+        for n in unused:
+            warnings.append(f"curves.{n} ignored: a {blank.cut.value} cut uses only {', '.join(blank.cut.curves)}")
+
+    with _timed(timings, "rectify"):
+        k = opt.px_per_mm if opt.px_per_mm is not None else rectify_mod.auto_px_per_mm(photo_k)
+        layout = rectify_mod.make_layout(blank.length, blank.width, k, opt.margin_mm)
+        rectified = rectify_mod.rectify(image, t, layout)
+
+    with _timed(timings, "sections"):
+        points = sections_mod.point_cloud(blank, curves, opt.point_spacing_mm, opt.handle_pitch_mm)
+
+    with _timed(timings, "mesh"):
+        key = mesh_mod.key_mesh(blank, curves)
+        info = mesh_mod.mesh_summary(key)
+
+    with _timed(timings, "volume"):
+        volume = mesh_mod.analytic_volume(blank, curves.x, curves.upper, curves.lower)
+
+    with _timed(timings, "overlay"):
+        t_inv = np.linalg.inv(t)
+        refined_px = {
+            n: hg.apply_homography(t_inv, np.column_stack([curves.x, getattr(curves, n)]))
+            for n in blank.cut.curves
+        }
+        shown = {n: v for n, v in clicks.items() if v is not None}
+        overlay = overlay_mod.draw_overlay(image, quad, shown, refined_px, opt.overlay_max_side)
+
+    if not info["watertight"]:  # pragma: no cover - the CSG guarantees it; say so if it ever fails
+        warnings.append("the mesh is not watertight")
+    rel = abs(info["volume_mm3"] - volume) / volume
+    if rel > 1e-3:
+        warnings.append(f"the mesh volume differs from the analytic volume by {100 * rel:.2f}%")
+    return Reconstruction(blank, t, quad, photo_k, layout, rectified, overlay, curves, points,
+                          key, info, volume, timings, warnings)
+
+
+def _png(image: np.ndarray, level: int) -> bytes:
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    if not ok:  # pragma: no cover - encoding a uint8 BGR array cannot fail short of memory
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def build_report(rec: Reconstruction, info: PhotoInfo | None, timings: dict[str, float]) -> dict:
+    b, lay = rec.blank, rec.layout
+    mesh = dict(rec.mesh_info)
+    mesh["analytic_volume_mm3"] = rec.analytic_volume_mm3
+    mesh["volume_rel_diff"] = abs(mesh["volume_mm3"] - rec.analytic_volume_mm3) / rec.analytic_volume_mm3
+    report = {
+        "blank": b.model_dump(mode="json"),
+        "px_per_mm": lay.px_per_mm,
+        "photo": None if info is None else {
+            "width": info.width, "height": info.height, "format": info.format,
+            "exif_orientation": info.exif_orientation,
+        },
+        "photo_px_per_mm": round(rec.photo_px_per_mm, 3),
+        "rectified": {
+            "px_per_mm": lay.px_per_mm, "margin_mm": lay.margin_mm, "size": list(lay.size),
+            "pixel_to_blade": "x = (j + 0.5)/k - margin, y = width + margin - (i + 0.5)/k",
+        },
+        "homography": np.round(rec.homography, 12).tolist(),
+        "curves": {"s": rec.curves.step, "points": len(rec.curves.x), "used": list(b.cut.curves)},
+        "point_cloud": {"points": len(rec.points)},
+        "mesh": mesh,
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+        "warnings": list(rec.warnings),
+        "outputs": list(OUTPUT_FILES),
+    }
+    return report
+
+
+def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: BlankSpec,
+                       outdir: Path, options: ReconstructOptions | None = None) -> dict:
+    """Decode, reconstruct and write key.stl, points.ply, curves.json, rectified.png,
+    overlay.png and report.json into ``outdir`` all together; returns the report.
+
+    Nothing is created in ``outdir`` unless every stage succeeded.
+    """
+    opt = options or ReconstructOptions()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    with _timed(timings, "decode"):
+        image, info = load_photo_with_info(photo, opt.max_megapixels)
+    rec = reconstruct(image, annotations, blank, opt)
+    timings.update(rec.timings)
+    if info.exif_orientation != 1:
+        rec.warnings.append(
+            f"the photo's EXIF orientation is {info.exif_orientation}: a viewer shows it rotated or "
+            "flipped, but annotations are read in stored-pixel coordinates"
+        )
+    with _timed(timings, "encode"):
+        blobs = {
+            "key.stl": mesh_mod.stl_bytes(rec.mesh),
+            "points.ply": sections_mod.ply_bytes(rec.points),
+            "curves.json": json.dumps(rec.curves.as_json()).encode(),
+            "rectified.png": _png(rec.rectified, opt.png_compression),
+            "overlay.png": _png(rec.overlay, opt.png_compression),
+        }
+    with staged_outputs(Path(outdir)) as stage:
+        with _timed(timings, "write"):
+            for name, data in blobs.items():
+                (stage / name).write_bytes(data)
+        timings["total"] = time.perf_counter() - t_start
+        report = build_report(rec, info, timings)
+        (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    return report
