@@ -25,6 +25,16 @@ class Settings(BaseSettings):
     )
     max_upload_mb: float = Field(default=25.0, gt=0)
     max_megapixels: float = Field(default=100.0, gt=0)
+    # job service (API, workers, daemons)
+    broker_visibility_timeout_s: float = Field(
+        default=120.0, gt=0, description="Redis: an unacked task is redelivered after this long"
+    )
+    task_soft_time_limit_s: float = Field(default=90.0, gt=0, description="a stage's soft limit")
+    task_time_limit_s: float = Field(default=110.0, gt=0, description="a stage's hard limit")
+    printer_stale_s: float = Field(
+        default=10.0, gt=0, description="a printer silent this long is offline"
+    )
+    event_retention_s: float = Field(default=3600.0, gt=0, description="SSE replay window")
 
     @field_validator("data_dir")
     @classmethod

@@ -165,3 +165,62 @@ class Event(BaseModel):
     id: int
     kind: Literal["job", "printer"]
     data: dict
+
+
+# --- added by the API: request bodies and the smaller responses ------------------------------
+
+
+class ApproveRequest(BaseModel):
+    """``POST /api/jobs/{id}/approve``: optionally pin the job to one printer."""
+
+    printer: str | None = Field(default=None, min_length=1, max_length=64)
+
+
+class AuditRecord(BaseModel):
+    """One row of ``GET /api/jobs/{id}/audit``."""
+
+    at: datetime
+    actor: str  # the token's name, or "worker" / "system"
+    action: str  # e.g. "submit", "approve", "status:reconstructing->slicing"
+    detail: str | None = None
+
+
+class PrinterRegistration(BaseModel):
+    """``POST /api/printers/register`` (printer token): the daemon announces its printer."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    port: str = Field(min_length=1, max_length=256)
+    baud: int = Field(default=115200, gt=0)
+    firmware: str | None = Field(default=None, max_length=256)
+
+
+class ClaimResponse(BaseModel):
+    """``POST /api/printers/{name}/claim``: the job now printing on that printer and its G-code."""
+
+    job: JobPublic
+    gcode_url: str
+
+
+class CommandAccepted(BaseModel):
+    """``202`` answer to a printer control command: queued for the daemon's next report."""
+
+    printer: str
+    command: PrinterCommand
+    queued: bool = True
+
+
+class TokenPublic(BaseModel):
+    """An API token as ``keyprint tokens list`` shows it (never the secret)."""
+
+    id: int
+    name: str
+    role: str
+    created_at: datetime
+    last_used_at: datetime | None = None
+    revoked_at: datetime | None = None
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: str
+    broker: str

@@ -1,0 +1,179 @@
+"""``/api/jobs``: submit a photo + annotations, read jobs, their artifacts and audit, approve/cancel/retry."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from typing import Annotated
+
+from fastapi import APIRouter, Body, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi.responses import FileResponse
+
+from services.api.deps import (
+    ChangeableJob,
+    CurrentToken,
+    Operator,
+    PrinterToken,
+    ReadableJob,
+    SessionDep,
+    SettingsDep,
+    Submitter,
+)
+from services.api.uploads import MB, check_annotations, check_photo, read_upload_sync
+from shared.auth import Role
+from shared.db.models import Job, utcnow
+from shared.jobs import apply_action, audit_records, create_job, job_public, list_jobs, new_job_id
+from shared.printer_registry import get_printer, print_result
+from shared.schemas.job import (
+    ARTIFACTS,
+    ApproveRequest,
+    AuditRecord,
+    JobList,
+    JobPublic,
+    JobStatus,
+    PrintResult,
+)
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/api/jobs", tags=["jobs"])
+
+MEDIA_TYPES = {
+    ".stl": "model/stl",
+    ".ply": "application/octet-stream",
+    ".json": "application/json",
+    ".png": "image/png",
+    ".gcode": "text/x-gcode",
+    ".jpg": "image/jpeg",
+    ".tif": "image/tiff",
+    ".bmp": "image/bmp",
+    ".webp": "image/webp",
+}
+
+
+def enqueue(request: Request, job_id: str) -> None:
+    """Send the job's pipeline; if the broker is down the job stays unsent and the sweeper retries."""
+    from services.worker.celery_app import enqueue_pipeline
+
+    db = request.app.state.db
+    try:
+        enqueue_pipeline(request.app.state.celery, job_id)
+    except Exception as e:  # broker hiccup: the job is safe in the database
+        log.warning("could not send job %s to the broker (%s); will retry", job_id, e)
+        return
+    with db.session() as s:
+        job = s.get(Job, job_id)
+        if job is not None:
+            job.enqueued_at = utcnow()
+
+
+@router.post("", status_code=201, response_model=JobPublic, summary="Submit a photo and its annotations")
+def submit_job(
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    who: Submitter,
+    photo: Annotated[UploadFile, File(description="the key's photo (JPEG, PNG, TIFF, BMP, WebP)")],
+    annotations: Annotated[str, Form(description="the annotations JSON (blank, corners, curves)")],
+) -> JobPublic:
+    data = read_upload_sync(photo, int(settings.max_upload_mb * MB), "photo")
+    checked = check_photo(data, settings.max_megapixels)
+    parsed, _blank = check_annotations(session, annotations, checked)
+    job_id = new_job_id()
+    job_dir = settings.data_dir / "jobs" / job_id
+    name = f"photo.{checked.suffix}"
+    try:
+        from shared.files import atomic_write_bytes
+
+        atomic_write_bytes(job_dir / name, checked.data)
+        job = create_job(session, job_id=job_id, owner=who.name, annotations=parsed, photo=name)
+        session.commit()
+    except BaseException:
+        session.rollback()
+        shutil.rmtree(job_dir, ignore_errors=True)
+        raise
+    enqueue(request, job_id)
+    session.refresh(job)
+    return job_public(job)
+
+
+@router.get("", response_model=JobList, summary="List jobs, newest first (submitters: their own)")
+def get_jobs(
+    session: SessionDep,
+    who: Submitter,
+    status: Annotated[JobStatus | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> JobList:
+    owner = who.name if who.role == Role.submitter else None
+    rows, total = list_jobs(session, owner=owner, status=status, limit=limit, offset=offset)
+    return JobList(items=[job_public(j) for j in rows], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job: ReadableJob) -> JobPublic:
+    return job_public(job)
+
+
+@router.get(
+    "/{job_id}/artifacts/{name}",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}, 404: {"description": "not produced yet"}},
+    summary="Download an artifact (key.stl, key.gcode, ...) or the uploaded photo",
+)
+def get_artifact(job: ReadableJob, who: CurrentToken, settings: SettingsDep, name: str) -> FileResponse:
+    if name != "photo" and name not in ARTIFACTS:
+        raise HTTPException(404, f"no artifact {name!r}; artifacts: photo, {', '.join(ARTIFACTS)}")
+    if who.role == Role.printer and name != "key.gcode":
+        raise HTTPException(403, "printer tokens may only fetch key.gcode")
+    file_name = job.photo if name == "photo" else name
+    path = settings.data_dir / "jobs" / job.id / file_name
+    if (name != "photo" and name not in (job.artifacts or [])) or not path.is_file():
+        raise HTTPException(404, f"job {job.id} has no {name} (status {job.status})")
+    return FileResponse(path, media_type=MEDIA_TYPES.get(path.suffix, "application/octet-stream"),
+                        filename=f"{job.id[:8]}-{file_name}")
+
+
+@router.get("/{job_id}/audit", response_model=list[AuditRecord])
+def get_audit(job: ReadableJob, session: SessionDep, who: Submitter) -> list[AuditRecord]:
+    return audit_records(session, job.id)
+
+
+@router.post("/{job_id}/approve", response_model=JobPublic, summary="ready → queued (operator)")
+def approve(
+    job: ReadableJob,
+    session: SessionDep,
+    who: Operator,
+    body: Annotated[ApproveRequest | None, Body()] = None,
+) -> JobPublic:
+    printer = body.printer if body else None
+    if printer is not None:
+        get_printer(session, printer)  # 404 for a printer nobody registered
+    changed = apply_action(session, job.id, "approve", actor=who.name, printer=printer)
+    session.commit()
+    return job_public(changed)
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic, summary="cancel (owner or operator)")
+def cancel(job: ChangeableJob, session: SessionDep, who: Submitter) -> JobPublic:
+    changed = apply_action(session, job.id, "cancel", actor=who.name)
+    session.commit()
+    return job_public(changed)
+
+
+@router.post("/{job_id}/retry", response_model=JobPublic,
+             summary="failed | cancelled | interrupted → submitted, runs the pipeline again")
+def retry(request: Request, job: ChangeableJob, session: SessionDep, who: Submitter) -> JobPublic:
+    changed = apply_action(session, job.id, "retry", actor=who.name)
+    session.commit()
+    enqueue(request, job.id)
+    session.refresh(changed)
+    return job_public(changed)
+
+
+@router.post("/{job_id}/print-result", summary="how the print ended (printer daemon)")
+def post_print_result(
+    job: ReadableJob, session: SessionDep, who: PrinterToken, body: PrintResult
+) -> dict:
+    status = print_result(session, job.id, body, actor=who.name)
+    session.commit()
+    return {"id": job.id, "status": status.value}

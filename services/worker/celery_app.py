@@ -1,0 +1,74 @@
+"""The Celery app, configured from ``Settings`` (one broker URL for the API that sends and the workers).
+
+Broker: ``settings.resolved_broker_url`` — Redis on a farm (``KEYPRINT_BROKER_URL=redis://...``), or
+the embedded default ``sqla+sqlite:///DATA/broker.db`` (kombu's SQLAlchemy transport; see
+docs/architecture.md for why not the filesystem transport). Delivery is at-least-once:
+``acks_late`` + ``reject_on_worker_lost`` + prefetch 1, and on Redis a visibility timeout after which
+a task whose worker died unacknowledged is delivered again. Tasks are idempotent, so that is safe.
+Results are not stored: the database is the record.
+"""
+
+from __future__ import annotations
+
+from celery import Celery
+from kombu import Exchange, Queue
+
+from shared.config import Settings
+
+QUEUE = "keyprint"
+TASK_NAMES = {"reconstruct": "keyprint.reconstruct", "slice": "keyprint.slice"}
+
+
+def broker_transport_options(settings: Settings) -> dict:
+    url = settings.resolved_broker_url
+    if url.startswith("redis"):
+        return {"visibility_timeout": settings.broker_visibility_timeout_s}
+    if url.startswith("sqla+sqlite"):
+        # kombu hands these to create_engine: wait for SQLite's write lock instead of failing
+        return {"connect_args": {"timeout": 30, "check_same_thread": False}}
+    return {}
+
+
+def make_celery(settings: Settings) -> Celery:
+    """A Celery app for these settings (the API uses it to send, ``keyprint worker`` to consume)."""
+    settings.ensure_dirs()
+    app = Celery("keyprint", broker=settings.resolved_broker_url, set_as_current=False)
+    exchange = Exchange(QUEUE, type="direct")
+    app.conf.update(
+        task_queues=(Queue(QUEUE, exchange, routing_key=QUEUE),),
+        task_default_queue=QUEUE,
+        task_default_exchange=QUEUE,
+        task_default_routing_key=QUEUE,
+        task_acks_late=True,
+        task_reject_on_worker_lost=True,
+        task_acks_on_failure_or_timeout=True,
+        worker_prefetch_multiplier=1,
+        task_soft_time_limit=settings.task_soft_time_limit_s,
+        task_time_limit=settings.task_time_limit_s,
+        task_ignore_result=True,
+        result_backend=None,
+        task_serializer="json",
+        accept_content=["json"],
+        broker_transport_options=broker_transport_options(settings),
+        broker_connection_retry_on_startup=True,
+        broker_connection_timeout=5,
+        task_publish_retry=True,
+        task_publish_retry_policy={"max_retries": 3, "interval_start": 0.2,
+                                   "interval_step": 0.5, "interval_max": 2},
+        worker_hijack_root_logger=False,
+        worker_send_task_events=False,
+        enable_utc=True,
+    )
+    app.keyprint_settings = settings  # the worker's tasks read it (see services.worker.jobs)
+    app.conf.include = ["services.worker.tasks"]
+    return app
+
+
+def enqueue_pipeline(app: Celery, job_id: str) -> None:
+    """Send reconstruct → slice for one job (a chain: slice is sent when reconstruct returns)."""
+    from celery import chain
+
+    chain(
+        app.signature(TASK_NAMES["reconstruct"], args=(job_id,), immutable=True),
+        app.signature(TASK_NAMES["slice"], args=(job_id,), immutable=True),
+    ).apply_async()
