@@ -1,0 +1,260 @@
+"""One layer's extrusion paths from its section: perimeters, gap fill, rectilinear infill, skirt/brim.
+
+Coordinates in mm on the bed. Paths are centrelines; each extrudes a bead of its ``width`` (mm)
+and the layer's height, so a region of area A filled edge to edge takes length A / width.
+Perimeter k's centreline is the section offset inwards by (k + 1/2) widths, infill lines are
+spaced one width apart and stop half a width short of the innermost perimeter, and whatever
+the perimeters leave uncovered (thin walls, sharp corners) is gap-filled with beads whose width
+is chosen so the gap's area is filled exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+
+MITRE = {"join_style": "mitre", "mitre_limit": 2.0}
+MIN_PATH_MM = 0.05
+
+
+class Kind(str, Enum):
+    """Feature types, spelled as PrusaSlicer's ``;TYPE:`` comments so viewers colour them."""
+
+    external_perimeter = "External perimeter"
+    perimeter = "Perimeter"
+    gap_fill = "Gap fill"
+    solid_infill = "Solid infill"
+    sparse_infill = "Internal infill"
+    skirt = "Skirt/Brim"
+
+
+@dataclass(frozen=True)
+class ToolPath:
+    points: np.ndarray  # (n, 2) mm; a closed loop repeats its first point at the end
+    kind: Kind
+    width: float  # mm
+
+
+@dataclass(frozen=True)
+class FillSettings:
+    line_width: float = 0.45  # mm
+    perimeters: int = 2
+    infill_density: float = 1.0  # 0..1; 1 = solid everywhere
+    angle_deg: float = 45.0  # this layer's infill direction
+
+
+def polygons(geom: BaseGeometry) -> list[Polygon]:
+    if geom.is_empty:
+        return []
+    if isinstance(geom, Polygon):
+        return [geom]
+    return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
+
+
+def _rings(geom: BaseGeometry) -> list[np.ndarray]:
+    out = []
+    for p in polygons(geom):
+        for ring in (p.exterior, *p.interiors):
+            c = np.asarray(ring.coords)
+            if len(c) >= 4 and ring.length >= MIN_PATH_MM * 4:
+                out.append(c)
+    return out
+
+
+def scan_segments(
+    geom: BaseGeometry, angle_deg: float, spacing: float, shrink: float = 0.0
+) -> np.ndarray:
+    """(k, 2, 2) scanline segments inside ``geom`` at ``angle_deg``, lines ``spacing`` mm apart.
+
+    The first line lies half a spacing inside the region's extent; each segment is shortened by
+    ``shrink`` mm at both ends. Vectorised over every (edge, line) pair.
+    """
+    rings = _rings(geom)
+    if not rings:
+        return np.zeros((0, 2, 2))
+    a = np.deg2rad(angle_deg)
+    c, s = np.cos(a), np.sin(a)
+    edges = np.concatenate([np.stack([r[:-1], r[1:]], axis=1) for r in rings])  # (m, 2, 2)
+    u = edges[..., 0] * c + edges[..., 1] * s  # along the line
+    v = -edges[..., 0] * s + edges[..., 1] * c  # across
+    vmin, vmax = v.min(), v.max()
+    n = int(np.floor((vmax - vmin) / spacing + 1e-9))
+    if n < 1:
+        ys = np.array([(vmin + vmax) / 2])
+    else:
+        ys = vmin + spacing * (np.arange(n) + 0.5)
+        ys = ys + ((vmax - vmin) - n * spacing) / 2  # centre the pattern in the extent
+    v0, v1 = v[:, 0:1], v[:, 1:2]
+    crosses = ((v0 <= ys) & (ys < v1)) | ((v1 <= ys) & (ys < v0))  # (m, k) half-open rule
+    ei, li = np.nonzero(crosses)
+    if len(ei) == 0:
+        return np.zeros((0, 2, 2))
+    t = (ys[li] - v[ei, 0]) / (v[ei, 1] - v[ei, 0])
+    x = u[ei, 0] + t * (u[ei, 1] - u[ei, 0])
+    order = np.lexsort((x, li))
+    x, li = x[order], li[order]
+    x0, x1, line = x[0::2], x[1::2], li[0::2]
+    x0, x1 = x0 + shrink, x1 - shrink
+    keep = (x1 - x0) > MIN_PATH_MM
+    x0, x1, yy = x0[keep], x1[keep], ys[line[keep]]
+    pu = np.stack([np.stack([x0, yy], -1), np.stack([x1, yy], -1)], axis=1)  # (k, 2, 2) rotated
+    out = np.empty_like(pu)
+    out[..., 0] = pu[..., 0] * c - pu[..., 1] * s
+    out[..., 1] = pu[..., 0] * s + pu[..., 1] * c
+    return out
+
+
+def order_segments(segs: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (k, 2, 2) reordered and flipped greedily, each starting nearest the last end.
+
+    Returns the ordered segments and the final position. O(k²) vectorised: fine for a key's few
+    hundred lines per layer.
+    """
+    k = len(segs)
+    if k == 0:
+        return segs, start
+    out = np.empty_like(segs)
+    used = np.zeros(k, dtype=bool)
+    a, b = segs[:, 0], segs[:, 1]
+    pos = np.asarray(start, dtype=float)
+    for i in range(k):
+        da = np.einsum("ij,ij->i", a - pos, a - pos)
+        db = np.einsum("ij,ij->i", b - pos, b - pos)
+        da[used] = np.inf
+        db[used] = np.inf
+        ja, jb = int(np.argmin(da)), int(np.argmin(db))
+        if da[ja] <= db[jb]:
+            out[i] = segs[ja]
+            used[ja] = True
+        else:
+            out[i] = segs[jb, ::-1]
+            used[jb] = True
+        pos = out[i, 1]
+    return out, pos
+
+
+def _start_loop_near(ring: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    pts = ring[:-1]
+    i = int(np.argmin(np.einsum("ij,ij->i", pts - pos, pts - pos)))
+    return np.vstack([pts[i:], pts[:i], pts[i : i + 1]])
+
+
+@dataclass
+class IslandPlan:
+    loops: list[tuple[int, np.ndarray]]  # (perimeter index, closed ring)
+    gaps: list[tuple[np.ndarray, float]]  # (segments (k, 2, 2), width mm)
+    inner: BaseGeometry  # the area left for infill
+
+
+def plan_island(island: Polygon, w: float, perimeters: int) -> IslandPlan:
+    """Perimeter loops of one island, the gaps they leave, and the infill area inside them."""
+    loops: list[tuple[int, np.ndarray]] = []
+    for k in range(perimeters):
+        off = island.buffer(-(w / 2 + k * w), **MITRE)
+        rings = _rings(off)
+        if not rings:
+            break
+        loops.extend((k, r) for r in rings)
+    inner = island.buffer(-perimeters * w, **MITRE)
+    inner = shapely.make_valid(inner) if not inner.is_empty else inner
+    gaps = []
+    if loops:
+        covered = shapely.union_all(shapely.buffer([shapely.LineString(r) for _, r in loops], w / 2))
+        left = island.difference(covered)
+        if not inner.is_empty:
+            left = left.difference(inner)
+    else:
+        left = island
+    eps = 0.1 * w
+    left = left.buffer(-eps, **MITRE).buffer(eps, **MITRE)
+    for g in polygons(left):
+        if g.area < 0.3 * w * w:
+            continue
+        gaps.append(_gap_fill(g, w))
+    return IslandPlan(loops, [gp for gp in gaps if len(gp[0])], inner)
+
+
+def _gap_fill(gap: Polygon, w: float) -> tuple[np.ndarray, float]:
+    """Lines along the gap's long axis, with a width that fills its area exactly."""
+    rect = np.asarray(gap.minimum_rotated_rectangle.exterior.coords)[:4]
+    e1, e2 = rect[1] - rect[0], rect[2] - rect[1]
+    along = e1 if np.hypot(*e1) >= np.hypot(*e2) else e2
+    angle = float(np.degrees(np.arctan2(along[1], along[0])))
+    thick = 2.0 * gap.area / max(gap.length, 1e-9)
+    n = max(1, int(np.round(thick / w)))  # a strip t wide and L long has 2A/P = 2tL/2L = t
+    spacing = max(thick / n, 0.05)
+    segs = scan_segments(gap, angle, spacing)
+    length = float(np.sum(np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1))) if len(segs) else 0.0
+    width = float(np.clip(gap.area / length, 0.1 * w, 2.0 * w)) if length > 0 else w
+    return segs, width
+
+
+def skirt_brim(
+    first: MultiPolygon, w: float, skirt_loops: int, skirt_distance: float, brim_width: float
+) -> list[np.ndarray]:
+    """Closed rings around the first layer: brim loops touching it, then skirt loops further out."""
+    rings: list[np.ndarray] = []
+    if first.is_empty:
+        return rings
+    n_brim = int(np.floor(brim_width / w + 1e-9))
+    for k in range(n_brim - 1, -1, -1):
+        rings.extend(_rings(first.buffer(w / 2 + k * w)))
+    if skirt_loops > 0:
+        base = first.convex_hull.buffer(max(skirt_distance, 0.0) + n_brim * w)
+        for k in range(skirt_loops - 1, -1, -1):
+            ring = _rings(base.buffer(w / 2 + k * w))
+            rings[:0] = [r for r in ring[:1]]  # exterior only, printed first
+    return rings
+
+
+def plan_layer(
+    section: MultiPolygon,
+    fill: FillSettings,
+    sparse_mask: BaseGeometry | None,
+    start: np.ndarray,
+) -> tuple[list[ToolPath], np.ndarray]:
+    """Ordered paths for one layer and the nozzle's position after them.
+
+    ``sparse_mask`` is where infill may be sparse (inside the part, away from top and bottom
+    skins); None or an empty geometry makes the whole layer solid.
+    """
+    w = fill.line_width
+    pos = np.asarray(start, dtype=float)
+    islands = polygons(section)
+    paths: list[ToolPath] = []
+    remaining = list(range(len(islands)))
+    cents = np.array([[p.centroid.x, p.centroid.y] for p in islands]) if islands else np.zeros((0, 2))
+    while remaining:
+        d = np.linalg.norm(cents[remaining] - pos, axis=1)
+        idx = remaining.pop(int(np.argmin(d)))
+        plan = plan_island(islands[idx], w, fill.perimeters)
+        for k in sorted({k for k, _ in plan.loops}, reverse=True):
+            rings = [r for kk, r in plan.loops if kk == k]
+            while rings:
+                j = int(np.argmin([np.min(np.linalg.norm(r - pos, axis=1)) for r in rings]))
+                loop = _start_loop_near(rings.pop(j), pos)
+                kind = Kind.external_perimeter if k == 0 else Kind.perimeter
+                paths.append(ToolPath(loop, kind, w))
+                pos = loop[-1]
+        for segs, gw in plan.gaps:
+            ordered, pos = order_segments(segs, pos)
+            paths.extend(ToolPath(s, Kind.gap_fill, gw) for s in ordered)
+        if plan.inner.is_empty:
+            continue
+        solid, sparse = plan.inner, None
+        if fill.infill_density < 0.999 and sparse_mask is not None and not sparse_mask.is_empty:
+            sparse = plan.inner.intersection(sparse_mask)
+            solid = plan.inner.difference(sparse_mask)
+        segs = scan_segments(solid, fill.angle_deg, w, shrink=w / 2)
+        ordered, pos = order_segments(segs, pos)
+        paths.extend(ToolPath(s, Kind.solid_infill, w) for s in ordered)
+        if sparse is not None and not sparse.is_empty:
+            segs = scan_segments(sparse, fill.angle_deg, w / fill.infill_density, shrink=w / 2)
+            ordered, pos = order_segments(segs, pos)
+            paths.extend(ToolPath(s, Kind.sparse_infill, w) for s in ordered)
+    return paths, pos
