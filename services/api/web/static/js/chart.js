@@ -1,0 +1,85 @@
+// A small live temperature chart on a canvas: nozzle and bed, actual (solid) and target
+// (dashed), over the last few minutes. Samples come from printer events (~2 Hz).
+
+export const WINDOW_S = 300;
+
+export class TempHistory {
+  constructor(windowS = WINDOW_S) {
+    this.windowS = windowS;
+    this.samples = []; // {t (ms), tool, toolT, bed, bedT}
+  }
+
+  add(t, temps) {
+    const s = {
+      t,
+      tool: temps?.tool?.actual ?? null,
+      toolT: temps?.tool?.target ?? null,
+      bed: temps?.bed?.actual ?? null,
+      bedT: temps?.bed?.target ?? null,
+    };
+    const last = this.samples[this.samples.length - 1];
+    if (last && t - last.t < 250) this.samples[this.samples.length - 1] = s; // coalesce bursts
+    else this.samples.push(s);
+    const cut = t - this.windowS * 1000;
+    while (this.samples.length && this.samples[0].t < cut) this.samples.shift();
+  }
+}
+
+const TOOL = "#f97316";
+const BED = "#38bdf8";
+
+export function drawChart(canvas, history, now = Date.now()) {
+  const dpr = window.devicePixelRatio || 1;
+  const w = canvas.clientWidth || 300, hgt = canvas.clientHeight || 110;
+  if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(hgt * dpr)) {
+    canvas.width = Math.round(w * dpr);
+    canvas.height = Math.round(hgt * dpr);
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.clearRect(0, 0, w, hgt);
+  const left = 30, right = 6, top = 6, bottom = 16;
+  const pw = w - left - right, ph = hgt - top - bottom;
+  const S = history.samples;
+  let maxV = 50;
+  for (const s of S) maxV = Math.max(maxV, s.tool ?? 0, s.toolT ?? 0, s.bed ?? 0, s.bedT ?? 0);
+  maxV = Math.ceil((maxV + 10) / 50) * 50;
+  const t0 = now - history.windowS * 1000;
+  const X = (t) => left + ((t - t0) / (history.windowS * 1000)) * pw;
+  const Y = (v) => top + ph - (v / maxV) * ph;
+  ctx.font = "10px system-ui, sans-serif";
+  ctx.fillStyle = "#8b98ab";
+  ctx.strokeStyle = "#263041";
+  ctx.lineWidth = 1;
+  ctx.textAlign = "right";
+  ctx.textBaseline = "middle";
+  for (let v = 0; v <= maxV; v += maxV > 200 ? 100 : 50) {
+    ctx.beginPath(); ctx.moveTo(left, Y(v) + 0.5); ctx.lineTo(left + pw, Y(v) + 0.5); ctx.stroke();
+    ctx.fillText(String(v), left - 4, Y(v));
+  }
+  ctx.textAlign = "center";
+  ctx.textBaseline = "top";
+  for (let m = 0; m <= history.windowS / 60; m++) {
+    const x = X(now - m * 60000);
+    ctx.fillText(m === 0 ? "now" : `-${m}m`, Math.max(left + 8, Math.min(x, left + pw - 8)), top + ph + 3);
+  }
+  const series = (key, colour, dashed) => {
+    ctx.beginPath();
+    ctx.strokeStyle = colour;
+    ctx.lineWidth = dashed ? 1 : 2;
+    ctx.setLineDash(dashed ? [4, 3] : []);
+    let pen = false;
+    for (const s of S) {
+      const v = s[key];
+      if (v === null || v === undefined) { pen = false; continue; }
+      if (pen) ctx.lineTo(X(s.t), Y(v)); else ctx.moveTo(X(s.t), Y(v));
+      pen = true;
+    }
+    ctx.stroke();
+    ctx.setLineDash([]);
+  };
+  series("toolT", TOOL, true);
+  series("bedT", BED, true);
+  series("tool", TOOL, false);
+  series("bed", BED, false);
+}

@@ -1,0 +1,274 @@
+// New job: upload a photo, pick the blank, click the corners and curve points, watch the
+// rectified blade and the curves (mm) update, submit.
+
+import { api, fetchBlob, fetchText } from "./api.js";
+import { Annotator, CORNER_HINT, CORNERS } from "./annotator.js";
+import { dimensions, referenceImage, schematic } from "./blankview.js";
+import { clear, h, toast } from "./dom.js";
+import { apply, invert, warpBlade } from "./homography.js";
+import { navigate } from "./app.js";
+
+const CURVES_OF = { track: ["lower", "upper"], edge: ["upper"], double_edge: ["lower", "upper"] };
+const MARGIN_MM = 1.0;
+
+export async function render(main, _params, query) {
+  let blanks = [];
+  let blank = null;
+  let file = null;
+
+  const fileInput = h("input", { type: "file", id: "photo-input", accept: "image/jpeg,image/png,image/webp,image/tiff", class: "sr-only" });
+  const drop = h("label", { for: "photo-input", class: "dropzone", id: "dropzone" },
+    h("strong", {}, "Choose a photo of the key"), h("span", {}, " or drop it here — JPEG or PNG, up to 12 MP and more"));
+  const stage = h("div", { class: "annot-stage", id: "annot-stage" });
+  const status = h("p", { class: "annot-status", id: "annot-status", "aria-live": "polite" });
+  const modeButtons = h("div", { class: "segmented", role: "radiogroup", "aria-label": "What a click places" });
+  const toolbar = h("div", { class: "toolbar" }, modeButtons,
+    h("div", { class: "toolbar-right" },
+      h("button", { type: "button", class: "btn btn-small", id: "undo", title: "Undo (Ctrl+Z)", onclick: () => ann.undo() }, "Undo"),
+      h("button", { type: "button", class: "btn btn-small", id: "redo", title: "Redo (Ctrl+Shift+Z)", onclick: () => ann.redo() }, "Redo"),
+      h("button", { type: "button", class: "btn btn-small", title: "Fit the photo (F)", onclick: () => ann.fit() }, "Fit"),
+      h("button", { type: "button", class: "btn btn-small", id: "clear-mode", title: "Remove the points of the current mode", onclick: () => clearMode() }, "Clear")));
+  const help = h("details", { class: "shortcuts" }, h("summary", {}, "Mouse and keyboard"),
+    h("ul", {},
+      h("li", {}, h("kbd", {}, "click"), " place the next corner (O, P, R, Q) or add a curve point"),
+      h("li", {}, h("kbd", {}, "drag"), " move a point · ", h("kbd", {}, "right-click"), " or ", h("kbd", {}, "Del"), " delete it"),
+      h("li", {}, h("kbd", {}, "wheel"), " zoom · ", h("kbd", {}, "Space"), "+drag or middle button: pan · ", h("kbd", {}, "F"), " fit"),
+      h("li", {}, h("kbd", {}, "1"), h("kbd", {}, "2"), h("kbd", {}, "3"), " corners / upper / lower curve · ", h("kbd", {}, "Ctrl+Z"), " undo · ", h("kbd", {}, "Ctrl+Shift+Z"), " redo"),
+      h("li", {}, h("kbd", {}, "←↑→↓"), " nudge the selected point (Shift: ×10)")));
+
+  const blankSelect = h("select", { id: "blank-select", name: "blank", required: true });
+  const blankInfo = h("div", { class: "blank-info", id: "blank-info" });
+  const rect = h("canvas", { class: "rectified", id: "rectified", role: "img", "aria-label": "The blade rectified from your corners, with the curves in millimetres" });
+  const rectNote = h("p", { class: "muted", id: "rect-note" }, "Click the four corners to see the rectified blade.");
+  const checklist = h("ul", { class: "checklist", id: "checklist" });
+  const submitErr = h("p", { class: "form-error", role: "alert", id: "submit-error" });
+  const submit = h("button", { type: "submit", class: "btn btn-primary btn-block", id: "submit-job", disabled: true }, "Submit job");
+
+  const form = h("form", { class: "newjob", "aria-labelledby": "newjob-title" },
+    h("div", { class: "page-head" }, h("h1", { id: "newjob-title" }, "New job")),
+    h("div", { class: "newjob-grid" },
+      h("section", { class: "card annot-card", "aria-labelledby": "step-photo" },
+        h("h2", { id: "step-photo", class: "step" }, h("span", { class: "step-n" }, "1"), "Photo and marks"),
+        fileInput, drop, toolbar, stage, status, help),
+      h("div", { class: "side" },
+        h("section", { class: "card", "aria-labelledby": "step-blank" },
+          h("h2", { id: "step-blank", class: "step" }, h("span", { class: "step-n" }, "2"), "Blank"),
+          h("label", { for: "blank-select", class: "sr-only" }, "Blank"), blankSelect, blankInfo),
+        h("section", { class: "card", "aria-labelledby": "step-check" },
+          h("h2", { id: "step-check", class: "step" }, h("span", { class: "step-n" }, "3"), "Rectified blade"),
+          rect, rectNote, checklist, submitErr, submit))));
+  main.append(form);
+
+  const ann = new Annotator(stage, { onChange: () => update() });
+  window.keyprintAnnotator = ann; // for scripts and the browser tests: ann.toPage(x, y)
+
+  function clearMode() {
+    ann.snapshot();
+    if (ann.mode === "corners") ann.corners = {};
+    else ann.curves[ann.mode] = [];
+    ann.changed();
+  }
+
+  function renderModes() {
+    clear(modeButtons);
+    const modes = [["corners", "Corners", "1"], ...ann.curveNames.map((c) => [c, c === "upper" ? "Upper curve" : "Lower curve", c === "upper" ? "2" : "3"])];
+    for (const [m, label, key] of modes) {
+      const count = m === "corners" ? CORNERS.filter((n) => ann.corners[n]).length + "/4" : String(ann.curves[m].length);
+      modeButtons.append(h("button", {
+        type: "button", role: "radio", "aria-checked": String(ann.mode === m), class: `seg seg-${m}`, dataset: { mode: m },
+        title: `${label} (${key})`, onclick: () => { ann.setMode(m); ann.canvas.focus(); },
+      }, label, h("span", { class: "seg-count" }, count)));
+    }
+  }
+
+  function statusText() {
+    if (!ann.W) return "Choose a photo to start.";
+    if (!blank) return "Pick the blank on the right.";
+    const n = ann.nextCorner();
+    if (ann.mode === "corners") return n ? `Click corner ${CORNER_HINT[n]}.` : "All four corners placed — drag to adjust, or press 2 to trace the curve.";
+    const c = ann.mode === "upper" ? "upper" : "lower";
+    return `Click points along the ${c} curve, shoulder to tip (${ann.curves[c].length} so far). Points are kept in order along the blade.`;
+  }
+
+  let rectRaf = 0;
+  function update() {
+    renderModes();
+    status.textContent = statusText();
+    document.getElementById("undo").disabled = !ann.undoStack.length;
+    document.getElementById("redo").disabled = !ann.redoStack.length;
+    if (!rectRaf) rectRaf = requestAnimationFrame(() => { rectRaf = 0; drawRectified(); });
+    renderChecklist();
+  }
+
+  function drawRectified() {
+    const ctx = rect.getContext("2d");
+    const Hm = ann.homography();
+    if (!blank || !Hm || !ann.workData) {
+      rect.width = 560; rect.height = 160;
+      ctx.fillStyle = "#0d1117"; ctx.fillRect(0, 0, rect.width, rect.height);
+      rectNote.hidden = false;
+      return;
+    }
+    rectNote.hidden = true;
+    const L = blank.length, W = blank.width;
+    const cssW = Math.min(rect.parentElement.clientWidth - 2, 640);
+    const sc = cssW / (L + 2 * MARGIN_MM); // canvas px per mm
+    const outW = Math.round((L + 2 * MARGIN_MM) * sc), outH = Math.round((W + 2 * MARGIN_MM) * sc);
+    const dpr = window.devicePixelRatio || 1;
+    const s = sc * Math.min(dpr, 2);
+    const pw = Math.round(outW * Math.min(dpr, 2)), ph = Math.round(outH * Math.min(dpr, 2));
+    rect.width = pw; rect.height = ph;
+    rect.style.width = `${outW}px`; rect.style.height = `${outH}px`;
+    const img = new ImageData(pw, ph);
+    warpBlade(ann.workData, ann.k, Hm, -MARGIN_MM, W + MARGIN_MM, s, pw, ph, img.data);
+    ctx.putImageData(img, 0, 0);
+    const X = (x) => (x + MARGIN_MM) * s, Y = (y) => (W + MARGIN_MM - y) * s;
+    ctx.strokeStyle = "rgba(250,204,21,0.8)"; ctx.setLineDash([5, 4]); ctx.lineWidth = 1;
+    ctx.strokeRect(X(0), Y(W), L * s, W * s); ctx.setLineDash([]);
+    // mm ticks along the lower edge
+    ctx.fillStyle = "rgba(250,204,21,0.9)"; ctx.font = `${10 * Math.min(dpr, 2)}px system-ui`;
+    for (let x = 0; x <= L + 1e-9; x += 1) {
+      const big = x % 5 === 0;
+      ctx.fillRect(X(x), Y(0), 1, big ? 6 : 3);
+      if (big && x > 0) ctx.fillText(`${x}`, X(x) + 2, Y(0) + 12 * Math.min(dpr, 2));
+    }
+    const Hi = invert(Hm);
+    const colours = { upper: "#22d3ee", lower: "#e879f9" };
+    for (const c of ann.curveNames) {
+      const pts = ann.curves[c].map((p) => apply(Hi, ...p));
+      if (!pts.length) continue;
+      ctx.strokeStyle = colours[c]; ctx.fillStyle = colours[c]; ctx.lineWidth = 2;
+      ctx.beginPath();
+      pts.forEach(([x, y], i) => (i ? ctx.lineTo(X(x), Y(y)) : ctx.moveTo(X(x), Y(y))));
+      ctx.stroke();
+      for (const [x, y] of pts) { ctx.beginPath(); ctx.arc(X(x), Y(y), 3, 0, Math.PI * 2); ctx.fill(); }
+    }
+  }
+
+  function problems() {
+    const out = [];
+    const Hm = ann.homography();
+    if (!file) out.push("a photo");
+    if (!blank) out.push("the blank");
+    const nc = CORNERS.filter((n) => ann.corners[n]).length;
+    if (nc < 4) out.push(`${4 - nc} more corner${nc === 3 ? "" : "s"}`);
+    else if (blank && !Hm) out.push("corners that form a convex quadrilateral in the order O, P, R, Q");
+    for (const c of ann.curveNames) if (ann.curves[c].length < 2) out.push(`at least 2 points on the ${c} curve`);
+    return out;
+  }
+
+  function renderChecklist() {
+    const Hm = ann.homography();
+    const Hi = Hm && invert(Hm);
+    const item = (ok, text) => h("li", { class: ok ? "ok" : "todo" }, h("span", { class: "tick", "aria-hidden": "true" }, ok ? "✓" : "•"), text);
+    const nc = CORNERS.filter((n) => ann.corners[n]).length;
+    const rows = [item(!!file, file ? `Photo ${ann.W}×${ann.H} px` : "Photo"), item(!!blank, blank ? `Blank ${blank.name}` : "Blank"), item(nc === 4 && !!Hm, `Corners ${nc}/4`)];
+    if (Hm && blank) {
+      const w = Math.hypot(ann.corners.P[0] - ann.corners.O[0], ann.corners.P[1] - ann.corners.O[1]);
+      rows.push(h("li", { class: "info" }, h("span", { class: "tick", "aria-hidden": "true" }, "≈"), `${(w / blank.length).toFixed(1)} px/mm along the lower edge`));
+    }
+    for (const c of ann.curveNames) {
+      const pts = ann.curves[c];
+      let extra = "";
+      if (Hi && pts.length) {
+        const xs = pts.map((p) => apply(Hi, ...p)[0]);
+        extra = `, ${Math.min(...xs).toFixed(1)}–${Math.max(...xs).toFixed(1)} mm`;
+      }
+      rows.push(item(pts.length >= 2, `${c === "upper" ? "Upper" : "Lower"} curve: ${pts.length} point${pts.length === 1 ? "" : "s"}${extra}`));
+    }
+    clear(checklist).append(...rows);
+    submit.disabled = problems().length > 0;
+  }
+
+  function chooseBlank(name) {
+    blank = blanks.find((b) => b.name === name) || null;
+    clear(blankInfo);
+    if (blank) {
+      blankInfo.append(h("div", { class: "ref-pair" }, referenceImage(blank), schematic(blank)), dimensions(blank));
+      ann.setBlade(blank.length, blank.width, CURVES_OF[blank.cut] || ["lower", "upper"]);
+    } else {
+      ann.setBlade(null, null);
+    }
+    update();
+  }
+
+  async function usePhoto(blob, name = "photo.jpg") {
+    file = blob instanceof File ? blob : new File([blob], name, { type: blob.type || "image/jpeg" });
+    drop.classList.add("dropzone-small");
+    drop.querySelector("strong").textContent = `${file.name} — choose another`;
+    try {
+      await ann.load(file);
+    } catch (e) {
+      file = null;
+      toast(`That file is not an image the browser can read: ${e.message}`, "error");
+    }
+    update();
+    ann.canvas.focus({ preventScroll: true });
+  }
+
+  fileInput.addEventListener("change", () => { if (fileInput.files[0]) usePhoto(fileInput.files[0]); });
+  for (const el of [drop, stage]) {
+    el.addEventListener("dragover", (ev) => { ev.preventDefault(); drop.classList.add("dropzone-over"); });
+    el.addEventListener("dragleave", () => drop.classList.remove("dropzone-over"));
+    el.addEventListener("drop", (ev) => {
+      ev.preventDefault();
+      drop.classList.remove("dropzone-over");
+      const f = ev.dataTransfer.files[0];
+      if (f) usePhoto(f);
+    });
+  }
+  blankSelect.addEventListener("change", () => chooseBlank(blankSelect.value));
+
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    submitErr.textContent = "";
+    const missing = problems();
+    if (missing.length) { submitErr.textContent = `Still needed: ${missing.join(", ")}.`; return; }
+    const fd = new FormData();
+    fd.append("photo", file, file.name);
+    fd.append("annotations", JSON.stringify(ann.annotations(blank.name)));
+    submit.disabled = true;
+    submit.textContent = "Submitting…";
+    try {
+      const job = await api("/api/jobs", { method: "POST", form: fd });
+      toast(`Job ${job.id.slice(0, 8)} submitted`, "ok");
+      navigate(`/jobs/${job.id}`);
+    } catch (e) {
+      submitErr.textContent = `The server refused the job: ${e.message}`;
+      submit.disabled = false;
+      submit.textContent = "Submit job";
+    }
+  });
+
+  // Blanks, then (optionally) a job to start from: ?from=<job id> pre-fills its photo and its
+  // annotations (the automatic suggestions of a low-confidence job, for a person to confirm).
+  try {
+    const list = await api("/api/blanks");
+    blanks = Array.isArray(list) ? list : list.items || [];
+  } catch (e) {
+    submitErr.textContent = `Could not load the blanks: ${e.message}`;
+  }
+  blankSelect.append(h("option", { value: "" }, "Choose a blank…"),
+    ...blanks.map((b) => h("option", { value: b.name }, `${b.name} — ${b.cut.replace("_", " ")}, ${b.length} × ${b.width} mm`)));
+  const from = query.get("from");
+  const wanted = query.get("blank");
+  if (wanted && blanks.some((b) => b.name === wanted)) { blankSelect.value = wanted; chooseBlank(wanted); }
+  update();
+  if (from) {
+    try {
+      const [photo, suggestion] = await Promise.all([
+        fetchBlob(`/api/jobs/${encodeURIComponent(from)}/artifacts/photo`),
+        fetchText(`/api/jobs/${encodeURIComponent(from)}/annotations`).then(JSON.parse).catch(() => null),
+      ]);
+      await usePhoto(photo, `job-${from.slice(0, 8)}.jpg`);
+      if (suggestion) {
+        if (suggestion.blank && blanks.some((b) => b.name === suggestion.blank)) { blankSelect.value = suggestion.blank; chooseBlank(suggestion.blank); }
+        ann.prefill(suggestion);
+        toast("Pre-filled with the job's marks — check each one before submitting", "info");
+      }
+    } catch (e) {
+      toast(`Could not start from job ${from.slice(0, 8)}: ${e.message}`, "error");
+    }
+  }
+  return () => { ann.destroy(); if (window.keyprintAnnotator === ann) delete window.keyprintAnnotator; };
+}
