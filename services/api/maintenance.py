@@ -14,7 +14,8 @@ doing it at once is harmless.
 from __future__ import annotations
 
 import logging
-from datetime import timedelta
+from datetime import datetime, timedelta
+from pathlib import Path
 
 from celery import Celery
 from sqlalchemy import or_, select
@@ -83,3 +84,35 @@ def run_once(db: Database, celery: Celery, settings: Settings, *, prune: bool = 
     if prune:
         with db.session() as s:
             prune_events(s, settings.event_retention_s)
+        prune_embedded_broker(settings)
+
+
+def prune_embedded_broker(settings: Settings, older_than_s: float = 3600.0) -> int:
+    """Delete delivered messages from the embedded SQLite broker (kombu never deletes them).
+
+    A delivered message is hidden (``visible = 0``) and stays in ``kombu_message`` for good, acked
+    or not; one hidden for an hour belongs to a task that finished, or that the lost-job sweep
+    above has already resent.
+    """
+    import sqlite3
+
+    url = settings.resolved_broker_url
+    if not url.startswith("sqla+sqlite:///"):
+        return 0
+    path = Path(url.removeprefix("sqla+sqlite:///"))
+    if not path.is_file():
+        return 0
+    # kombu stamps the row with naive local time (datetime.now) when it hides it
+    cutoff = datetime.now() - timedelta(seconds=older_than_s)
+    conn = sqlite3.connect(path, timeout=30)
+    try:
+        with conn:
+            cur = conn.execute(
+                "DELETE FROM kombu_message WHERE visible = 0 AND timestamp < ?",
+                (cutoff.strftime("%Y-%m-%d %H:%M:%S.%f"),),
+            )
+            return cur.rowcount
+    except sqlite3.OperationalError:  # no such table yet: nothing was ever sent
+        return 0
+    finally:
+        conn.close()

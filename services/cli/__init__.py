@@ -15,6 +15,10 @@ from shared.errors import UserError
 
 COMMAND_MODULES = [
     "services.cli.blanks",
+    "services.cli.reconstruct",
+    "services.cli.daemon",
+    "services.cli.demo",
+    "services.cli.service",
 ]
 
 

@@ -26,6 +26,11 @@ def broker_transport_options(settings: Settings) -> dict:
     if url.startswith("sqla+sqlite"):
         # kombu hands these to create_engine: wait for SQLite's write lock instead of failing
         return {"connect_args": {"timeout": 30, "check_same_thread": False}}
+    if url.startswith("filesystem"):
+        folder = settings.data_dir / "broker"
+        (folder / "processed").mkdir(parents=True, exist_ok=True)
+        return {"data_folder_in": str(folder), "data_folder_out": str(folder),
+                "processed_folder": str(folder / "processed"), "store_processed": False}
     return {}
 
 

@@ -1,0 +1,215 @@
+"""What the Celery tasks do, as plain functions: open a session, load the job, run a stage, store.
+
+Idempotent by construction: a stage runs only when the job is in the state that calls for it
+(``submitted``/``reconstructing`` for reconstruct, ``slicing`` for slice). A redelivered task for a
+job already past its stage, cancelled or failed does nothing; one for a job still in its stage (its
+worker died) runs the stage again, and the new artifacts replace the old atomically. Every
+state change is a guarded update, so a job cancelled while the stage ran stays cancelled.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from datetime import datetime
+from enum import StrEnum
+from pathlib import Path
+
+from sqlalchemy import update
+
+from shared.blanks import get_blank
+from shared.config import Settings
+from shared.db import Database, open_database
+from shared.db.models import Job, utcnow
+from shared.errors import Conflict
+from shared.jobs import audit, publish_job, record_stage_run, transition
+from shared.schemas.annotations import parse_annotations
+from shared.schemas.job import ARTIFACTS, JobStatus
+
+log = logging.getLogger(__name__)
+WORKER = "worker"
+RECONSTRUCT_OUTPUTS = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
+
+
+class Outcome(StrEnum):
+    done = "done"  # the stage ran and the job moved on
+    failed = "failed"  # a user error (or a give-up) failed the job
+    skipped = "skipped"  # not this stage's turn: past it, cancelled, gone
+
+
+_databases: dict[tuple[int, str], Database] = {}
+
+
+def get_database(settings: Settings) -> Database:
+    """One Database per process (an engine must not cross a fork)."""
+    key = (os.getpid(), settings.resolved_database_url)
+    db = _databases.get(key)
+    if db is None:
+        db = _databases[key] = open_database(settings)
+    return db
+
+
+def job_dir(settings: Settings, job_id: str) -> Path:
+    return settings.data_dir / "jobs" / job_id
+
+
+def _present(directory: Path) -> list[str]:
+    return [name for name in ARTIFACTS if (directory / name).is_file()]
+
+
+def _begin(db: Database, job_id: str, stage: JobStatus, before: JobStatus | None) -> Job | None:
+    """Enter ``stage`` (from ``before``), or restart it after a redelivery; None if it is not its turn."""
+    with db.session() as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            log.warning("job %s does not exist; dropping its %s task", job_id, stage.value)
+            return None
+        status = JobStatus(job.status)
+        now = utcnow()
+        if before is not None and status == before:
+            try:
+                extra = {"attempts": (job.attempts or 0) + 1} if stage == JobStatus.reconstructing else {}
+                transition(s, job, stage, actor=WORKER, changes={"enqueued_at": now, "error": None, **extra})
+            except Conflict:
+                return None
+        elif status == stage:
+            stages = {k: dict(v) for k, v in (job.stages or {}).items()}
+            stages[stage.value] = {"started_at": now.isoformat(), "finished_at": None}
+            hit = s.execute(
+                update(Job).where(Job.id == job_id, Job.status == stage.value)
+                .values(stages=stages, enqueued_at=now, updated_at=now)
+                .execution_options(synchronize_session=False)
+            ).rowcount
+            if hit != 1:
+                return None
+            s.refresh(job)
+            if before is not None:  # reconstruct seen again: its first worker is gone
+                audit(s, WORKER, f"restart:{stage.value}", job_id=job_id,
+                      detail="task delivered again (a worker died or lost the broker)")
+            publish_job(s, job)
+        else:
+            return None
+        s.expunge(job)
+        return job
+
+
+def _finish(
+    db: Database,
+    job_id: str,
+    stage: JobStatus,
+    target: JobStatus,
+    started: datetime,
+    *,
+    metrics: dict,
+    artifacts: list[str],
+    outcome: str = "ok",
+    error: str | None = None,
+) -> Outcome:
+    with db.session() as s:
+        record_stage_run(s, job_id, stage.value, outcome, started, utcnow())
+        job = s.get(Job, job_id)
+        if job is None or JobStatus(job.status) != stage:
+            log.info("job %s left %s while it ran; result dropped", job_id, stage.value)
+            return Outcome.skipped
+        merged = {**(job.metrics or {}), **{k: v for k, v in metrics.items() if v is not None}}
+        changes = {"metrics": merged, "artifacts": artifacts, "enqueued_at": utcnow()}
+        if error is not None:
+            changes["error"] = error
+        try:
+            transition(s, job, target, actor=WORKER, detail=error, changes=changes)
+        except Conflict:
+            return Outcome.skipped
+    return Outcome.failed if target == JobStatus.failed else Outcome.done
+
+
+def fail_stage(db: Database, job_id: str, stage: JobStatus, message: str, started: datetime,
+               directory: Path, outcome: str = "user_error") -> Outcome:
+    """Fail the job (if it is still in ``stage``) with ``message``; what it produced stays listed."""
+    return _finish(db, job_id, stage, JobStatus.failed, started, metrics={},
+                   artifacts=_present(directory), outcome=outcome, error=f"{stage.value}: {message}")
+
+
+def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
+    """submitted → reconstructing → slicing: the reconstruction pipeline into DATA/jobs/<id>/.
+
+    ``UserError`` (e.g. degenerate corners) fails the job with its message; anything else
+    propagates for the task to retry or report.
+    """
+    from services.worker.reconstruct.pipeline import ReconstructOptions, reconstruct_to_dir
+    from shared.errors import UserError
+
+    job = _begin(db, job_id, JobStatus.reconstructing, JobStatus.submitted)
+    if job is None:
+        return Outcome.skipped
+    directory = job_dir(settings, job_id)
+    started = utcnow()
+    try:
+        with db.session() as s:
+            annotations = parse_annotations(job.annotations)
+            blank = get_blank(s, job.blank)
+        report = reconstruct_to_dir(
+            directory / job.photo, annotations, blank, directory,
+            ReconstructOptions(max_megapixels=settings.max_megapixels),
+        )
+    except UserError as e:
+        return fail_stage(db, job_id, JobStatus.reconstructing, str(e), started, directory)
+    metrics = {
+        "px_per_mm": report.get("photo_px_per_mm") or report.get("px_per_mm"),
+        "volume_mm3": (report.get("mesh") or {}).get("volume_mm3"),
+        "confidence": report.get("confidence"),
+    }
+    artifacts = [a for a in _present(directory) if a != "key.gcode"]
+    return _finish(db, job_id, JobStatus.reconstructing, JobStatus.slicing, started,
+                   metrics=metrics, artifacts=artifacts)
+
+
+def slice_job(db: Database, settings: Settings, job_id: str) -> Outcome:
+    """slicing → ready: key.stl → key.gcode with the default printer profile.
+
+    The G-code is written to a temporary file beside its final place and renamed over it, so a
+    re-run (redelivery) replaces it atomically and a reader never sees half a file.
+    """
+    from services.worker.slicer import slice_to_file
+    from shared.errors import UserError
+    from shared.printer_profiles import default_profile
+
+    job = _begin(db, job_id, JobStatus.slicing, None)
+    if job is None:
+        return Outcome.skipped
+    directory = job_dir(settings, job_id)
+    started = utcnow()
+    stage_dir = Path(tempfile.mkdtemp(dir=directory, prefix=".slice-"))
+    try:
+        with db.session() as s:
+            profile = default_profile(s)
+        summary = slice_to_file(directory / "key.stl", stage_dir / "key.gcode", profile)
+        os.replace(stage_dir / "key.gcode", directory / "key.gcode")
+    except UserError as e:
+        return fail_stage(db, job_id, JobStatus.slicing, str(e), started, directory)
+    finally:
+        shutil.rmtree(stage_dir, ignore_errors=True)
+    _merge_report(directory, summary, profile.name)
+    metrics = {
+        "print_time_s": summary.time_s,
+        "filament_mm": summary.filament_mm,
+        "filament_g": summary.filament_g,
+        "layers": summary.layers,
+    }
+    return _finish(db, job_id, JobStatus.slicing, JobStatus.ready, started,
+                   metrics=metrics, artifacts=_present(directory))
+
+
+def _merge_report(directory: Path, summary, profile_name: str) -> None:  # noqa: ANN001
+    """Add the slice summary to report.json (rewritten atomically)."""
+    from shared.files import atomic_write_text
+
+    path = directory / "report.json"
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        report = {}
+    report["slice"] = {"profile": profile_name, **summary.model_dump(mode="json")}
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
