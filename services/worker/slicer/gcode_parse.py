@@ -68,18 +68,28 @@ def _words(code: str) -> dict[str, float]:
     return out
 
 
-def parse_gcode(text: str) -> ParsedGcode:
-    """All moves of a G-code text, in order, with positions in absolute machine coordinates."""
-    pos = [0.0, 0.0, 0.0, 0.0]  # x y z, e as written (absolute or not)
+def parse_gcode(
+    text: str,
+    initial: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    e_absolute: bool = True,
+    feed_mm_s: float = 25.0,
+    at_rest: bool = True,
+) -> ParsedGcode:
+    """All moves of a G-code text, in order, with positions in absolute machine coordinates.
+
+    ``initial`` is the machine's x, y, z and E before the first line (E as the file would write
+    it); the cumulative filament in ``start``/``end`` starts at 0.
+    """
+    pos = [float(v) for v in initial]  # x y z, e as written (absolute or not)
     e_total = 0.0
     rel_xyz = False
-    rel_e = False
-    m83 = False
-    feed = 25.0  # mm/s until the file sets one
+    rel_e = not e_absolute
+    m83 = not e_absolute
+    feed = feed_mm_s  # mm/s until the file sets one
     layer = -1
     kinds: list[str] = []
     kind = -1
-    barrier_next = True
+    barrier_next = at_rest
     starts: list[tuple[float, float, float, float]] = []
     ends: list[tuple[float, float, float, float]] = []
     feeds: list[float] = []
@@ -232,3 +242,51 @@ def parse_gcode(text: str) -> ParsedGcode:
         comments=comments,
         notes=notes,
     )
+
+
+def concat_parsed(parts: list[tuple[ParsedGcode, int]]) -> ParsedGcode:
+    """Parts of one file (each with the number of lines before it) as one ``ParsedGcode``.
+
+    Each part's cumulative filament continues from the previous part's last value.
+    """
+    kinds: list[str] = []
+    starts, ends, feeds, lines, layers, kind_of, barriers = [], [], [], [], [], [], []
+    heaters: list[HeaterEvent] = []
+    limits: list[tuple[int, str, float]] = []
+    comments: dict[str, str] = {}
+    notes: list[str] = []
+    layer_z: dict[int, float] = {}
+    dwell, e_off, n_moves = 0.0, 0.0, 0
+    for part, line_off in parts:
+        remap = np.array([_index(kinds, k) for k in part.kinds] + [-1], dtype=np.int64)
+        off = np.array([0.0, 0.0, 0.0, e_off])
+        starts.append(part.start + off)
+        ends.append(part.end + off)
+        feeds.append(part.feed)
+        lines.append(part.line + line_off)
+        layers.append(part.layer)
+        kind_of.append(remap[part.kind])
+        barriers.append(part.barrier)
+        heaters += [HeaterEvent(h.move_index + n_moves, h.line + line_off, h.heater, h.target_c, h.wait)
+                    for h in part.heaters]
+        limits += [(i + n_moves, k, v) for i, k, v in part.limits]
+        dwell += part.dwell_s
+        layer_z.update(part.layer_z)
+        for k, v in part.comments.items():
+            comments.setdefault(k, v)
+        notes += part.notes
+        if len(part):
+            e_off = float(part.end[-1, 3] + e_off)
+        n_moves += len(part)
+    return ParsedGcode(
+        start=np.concatenate(starts), end=np.concatenate(ends), feed=np.concatenate(feeds),
+        line=np.concatenate(lines), layer=np.concatenate(layers), kind=np.concatenate(kind_of),
+        kinds=kinds, barrier=np.concatenate(barriers), heaters=heaters, limits=limits,
+        dwell_s=dwell, layer_z=layer_z, comments=comments, notes=notes,
+    )
+
+
+def _index(items: list[str], item: str) -> int:
+    if item not in items:
+        items.append(item)
+    return items.index(item)

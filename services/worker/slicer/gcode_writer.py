@@ -14,6 +14,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from services.worker.slicer.gcode_parse import ParsedGcode, concat_parsed, parse_gcode
 from services.worker.slicer.toolpaths import Kind, ToolPath
 from shared.schemas.printer_profile import PrinterProfile
 
@@ -42,45 +43,63 @@ def _feed(profile: PrinterProfile, kind: Kind, first: bool) -> float:
 
 def layer_slowdown(layer: Layer, profile: PrinterProfile) -> float:
     """Factor (≤ 1) for this layer's print speeds so it lasts ``min_layer_time_s`` (cooling)."""
-    if profile.min_layer_time_s <= 0:
+    if profile.min_layer_time_s <= 0 or not layer.paths:
         return 1.0
+    first = layer.index == 0
     t_print = 0.0
     for p in layer.paths:
-        seg = np.linalg.norm(np.diff(p.points, axis=0), axis=1).sum()
-        t_print += seg / _feed(profile, p.kind, layer.index == 0)
+        d = np.diff(p.points, axis=0)
+        t_print += float(np.sqrt((d * d).sum(axis=1)).sum()) / _feed(profile, p.kind, first)
     if t_print <= 0 or t_print >= profile.min_layer_time_s:
         return 1.0
     return t_print / profile.min_layer_time_s
 
 
-class GcodeWriter:
-    """Accumulates G-code lines; tracks position, absolute E and retraction state."""
+KIND_LIST = list(Kind)
 
-    def __init__(self, profile: PrinterProfile):
+
+class GcodeWriter:
+    """Accumulates G-code lines and, for each motion line, the machine state after it.
+
+    The recorded states make the body's moves without parsing the text back: row =
+    (x, y, z, e, feed mm/s, line, layer, kind index).
+    """
+
+    def __init__(self, profile: PrinterProfile, start: tuple[float, float, float]):
         self.p = profile
         self.lines: list[str] = []
         self.e = 0.0
-        self.pos = np.array([np.nan, np.nan])
-        self.z = 0.0
+        self.x, self.y, self.z = start
         self.f: float | None = None
+        self.feed = profile.travel_speed_mm_s
         self.retracted = False
+        self.layer = -1
+        self.kind = -1
         self.k_e = profile.extrusion_multiplier / profile.filament_area_mm2
+        self.rows: list[np.ndarray] = []
+        self.start = start
 
     def emit(self, *lines: str) -> None:
         self.lines.extend(lines)
 
     def _f(self, mm_s: float) -> str:
+        self.feed = mm_s
         f = round(mm_s * 60.0)
         if f == self.f:
             return ""
         self.f = f
         return f" F{f}"
 
+    def _record(self) -> None:
+        self.rows.append(np.array([[self.x, self.y, self.z, self.e, self.feed, len(self.lines),
+                                    self.layer, self.kind]]))
+
     def retract(self) -> None:
         if self.retracted or self.p.retract_length_mm <= 0:
             return
         self.e -= self.p.retract_length_mm
         self.emit(f"G1 E{self.e:.5f}{self._f(self.p.retract_speed_mm_s)}")
+        self._record()
         self.retracted = True
 
     def unretract(self) -> None:
@@ -88,47 +107,124 @@ class GcodeWriter:
             return
         self.e += self.p.retract_length_mm
         self.emit(f"G1 E{self.e:.5f}{self._f(self.p.retract_speed_mm_s)}")
+        self._record()
         self.retracted = False
 
     def move_z(self, z: float) -> None:
+        if abs(z - self.z) < 1e-9:
+            return
         self.emit(f"G1 Z{z:.3f}{self._f(self.p.z_speed_mm_s)}")
         self.z = z
+        self._record()
 
     def travel(self, to: np.ndarray, retract: bool) -> None:
+        z = self.z
         if retract:
             self.retract()
             if self.p.z_hop_mm > 0:
-                self.move_z(self.z + self.p.z_hop_mm)
-                self.z -= self.p.z_hop_mm
-        self.emit(f"G0 X{to[0]:.3f} Y{to[1]:.3f}{self._f(self.p.travel_speed_mm_s)}")
+                self.move_z(z + self.p.z_hop_mm)
+        self.x, self.y = float(to[0]), float(to[1])
+        self.emit(f"G0 X{self.x:.3f} Y{self.y:.3f}{self._f(self.p.travel_speed_mm_s)}")
+        self._record()
         if retract and self.p.z_hop_mm > 0:
-            self.move_z(self.z)
-        self.pos = np.asarray(to, dtype=float)
+            self.move_z(z)
 
     def extrude(self, pts: np.ndarray, width: float, height: float, feed: float) -> None:
         """G1 moves along pts[1:] from pts[0] (where the nozzle already is)."""
         self.unretract()
-        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        e = self.e + np.cumsum(seg) * (width * height * self.k_e)
+        d = np.diff(pts, axis=0)
+        seg2 = (d * d).sum(axis=1)
+        if np.any(seg2 < 1e-6):  # drop repeated points: they would be zero-length moves
+            keep = np.concatenate([[True], seg2 >= 1e-6])
+            pts = pts[keep]
+            d = np.diff(pts, axis=0)
+        e = self.e + np.cumsum(np.sqrt((d * d).sum(axis=1))) * (width * height * self.k_e)
         f = self._f(feed)
-        xs, ys = pts[1:, 0], pts[1:, 1]
-        out = [f"G1 X{x:.3f} Y{y:.3f} E{ee:.5f}" for x, y, ee in zip(xs, ys, e, strict=True)]
+        xs, ys = pts[1:, 0].tolist(), pts[1:, 1].tolist()
+        first = len(self.lines) + 1
+        out = [f"G1 X{x:.3f} Y{y:.3f} E{ee:.5f}" for x, y, ee in zip(xs, ys, e.tolist(), strict=True)]
         if out and f:
             out[0] += f
         self.lines.extend(out)
-        self.e = float(e[-1]) if len(e) else self.e
-        self.pos = pts[-1]
+        k = len(out)
+        if k:
+            rows = np.empty((k, 8))
+            rows[:, 0:2] = pts[1:]
+            rows[:, 2] = self.z
+            rows[:, 3] = e
+            rows[:, 4] = feed
+            rows[:, 5] = np.arange(first, first + k)
+            rows[:, 6] = self.layer
+            rows[:, 7] = self.kind
+            self.rows.append(rows)
+            self.e = float(e[-1])
+            self.x, self.y = xs[-1], ys[-1]
+
+    def segments(self, seg: np.ndarray, width: float, height: float, feed: float) -> None:
+        """Many single lines (k, 2, 2) at once: travel to each start (no retraction), extrude."""
+        self.unretract()
+        k = len(seg)
+        d = seg[:, 1] - seg[:, 0]
+        e = self.e + np.cumsum(np.sqrt((d * d).sum(axis=1))) * (width * height * self.k_e)
+        prev = np.vstack([[[self.x, self.y]], seg[:-1, 1]])
+        moved = np.any(np.abs(seg[:, 0] - prev) > 5e-4, axis=1).tolist()
+        ft, fp = round(self.p.travel_speed_mm_s * 60), round(feed * 60)
+        first_line = len(self.lines)
+        out: list[str] = []
+        rows: list[tuple] = []
+        z, lay, kind = self.z, self.layer, self.kind
+        e_prev = self.e
+        for (sx, sy), (ex, ey), ee, mv in zip(seg[:, 0].tolist(), seg[:, 1].tolist(), e.tolist(), moved,
+                                              strict=True):
+            if mv:
+                out.append(f"G0 X{sx:.3f} Y{sy:.3f} F{ft}")
+                rows.append((sx, sy, z, e_prev, ft / 60.0, first_line + len(out), lay, kind))
+            out.append(f"G1 X{ex:.3f} Y{ey:.3f} E{ee:.5f} F{fp}")
+            rows.append((ex, ey, z, ee, fp / 60.0, first_line + len(out), lay, kind))
+            e_prev = ee
+        self.lines.extend(out)
+        self.rows.append(np.array(rows, dtype=float).reshape(-1, 8))
+        self.f, self.feed = fp, fp / 60.0
+        self.e = float(e[-1]) if k else self.e
+        self.x, self.y = float(seg[-1, 1, 0]), float(seg[-1, 1, 1])
+
+    def parsed(self) -> ParsedGcode:
+        """The recorded moves as a ``ParsedGcode`` (cumulative E from 0, lines from 1)."""
+        rows = np.vstack(self.rows) if self.rows else np.zeros((0, 8))
+        rows[:, 0:3] = np.round(rows[:, 0:3], 3)  # what the firmware reads
+        rows[:, 3] = np.round(rows[:, 3], 5)
+        n = len(rows)
+        end = rows[:, 0:4].copy()
+        start = np.empty_like(end)
+        if n:
+            start[0] = [*self.start, 0.0]
+            start[1:] = end[:-1]
+        layer_z = {}
+        for li, z in zip(rows[:, 6].astype(int), rows[:, 2], strict=True):
+            if li >= 0:
+                layer_z.setdefault(int(li), float(z))
+        return ParsedGcode(
+            start=start, end=end, feed=rows[:, 4].copy(), line=rows[:, 5].astype(np.int64),
+            layer=rows[:, 6].astype(np.int64), kind=rows[:, 7].astype(np.int64),
+            kinds=[k.value for k in KIND_LIST], barrier=np.zeros(n, dtype=bool), heaters=[],
+            limits=[], dwell_s=0.0, layer_z=layer_z, comments={},
+        )
 
 
-def write_body(layers: list[Layer], profile: PrinterProfile) -> list[str]:
-    """The start G-code, every layer, and the end G-code, as lines (no header, no M73 yet)."""
-    w = GcodeWriter(profile)
-    w.emit("M82 ; absolute extrusion", "G90", "G21")
-    w.emit(*profile.render_gcode(profile.start_gcode).splitlines())
-    w.emit("G92 E0", "M107")
-    w.e = 0.0
+def write_body(layers: list[Layer], profile: PrinterProfile) -> tuple[list[str], ParsedGcode]:
+    """The start G-code, every layer and the end G-code as lines (no header, no M73 yet), and
+    their moves (parsed for the custom start/end G-code, recorded for the layers)."""
+    start_text = "\n".join(
+        ["M82 ; absolute extrusion", "G90", "G21", *profile.render_gcode(profile.start_gcode).splitlines(),
+         "G92 E0", "M107"]
+    )
+    start_lines = start_text.split("\n")
+    start_parsed = parse_gcode(start_text)
+    p0 = start_parsed.end[-1, :3] if len(start_parsed) else np.zeros(3)
+    w = GcodeWriter(profile, (float(p0[0]), float(p0[1]), float(p0[2])))
     for layer in layers:
         first = layer.index == 0
+        w.layer = layer.index
         w.emit(";LAYER_CHANGE", f";Z:{layer.z:.3f}", f";HEIGHT:{layer.height:.3f}", f";LAYER:{layer.index}")
         if layer.index == 1 and profile.fan_speed_percent > 0:
             w.emit(f"M106 S{round(2.55 * profile.fan_speed_percent)}")
@@ -139,29 +235,48 @@ def write_body(layers: list[Layer], profile: PrinterProfile) -> list[str]:
         slow = layer_slowdown(layer, profile)
         starts = np.array([p.points[0] for p in layer.paths])
         ends = np.array([p.points[-1] for p in layer.paths])
-        prev = np.vstack([[w.pos if np.all(np.isfinite(w.pos)) else starts[0]], ends[:-1]])
+        prev = np.vstack([[[w.x, w.y]], ends[:-1]])
         hop = np.linalg.norm(starts - prev, axis=1)
-        needs = hop > profile.retract_min_travel_mm
-        cand = np.nonzero(needs)[0]
+        cand = np.nonzero(hop > profile.retract_min_travel_mm)[0]
         crossing = np.zeros(len(starts), dtype=bool)
         if len(cand):
             lines = shapely.linestrings(np.stack([prev[cand], starts[cand]], axis=1))
-            inside = shapely.covers(layer.region, lines)
-            crossing[cand] = ~inside
+            crossing[cand] = ~shapely.covers(layer.region, lines)
         kind = None
-        for i, path in enumerate(layer.paths):
+        paths = layer.paths
+        n = len(paths)
+        single = np.array([len(p.points) == 2 for p in paths]) & ~crossing
+        i = 0
+        while i < n:
+            path = paths[i]
             if path.kind != kind:
                 kind = path.kind
+                w.kind = KIND_LIST.index(kind)
                 w.emit(f";TYPE:{kind.value}")
-            if i == 0 or hop[i] > 1e-4:
-                w.travel(path.points[0], retract=bool(crossing[i]))
             feed = _feed(profile, path.kind, first)
             if slow < 1.0:
                 feed = max(feed * slow, min(profile.min_print_speed_mm_s, feed))
+            j = i
+            while (j < n and single[j] and paths[j].kind == kind and paths[j].width == path.width
+                   and (j > 0 or i > 0)):
+                j += 1
+            if j - i >= 2:
+                w.segments(np.stack([p.points for p in paths[i:j]]), path.width, layer.height, feed)
+                i = j
+                continue
+            if i == 0 or hop[i] > 1e-4:
+                w.travel(path.points[0], retract=bool(crossing[i]))
             w.extrude(path.points, path.width, layer.height, feed)
+            i += 1
     w.retract()
-    w.emit(*profile.render_gcode(profile.end_gcode).splitlines())
-    return w.lines
+    body = w.parsed()
+    end_text = profile.render_gcode(profile.end_gcode)
+    end_parsed = parse_gcode(end_text, initial=(w.x, w.y, w.z, w.e), feed_mm_s=w.feed, at_rest=False)
+    lines = start_lines + w.lines + end_text.splitlines()
+    parsed = concat_parsed(
+        [(start_parsed, 0), (body, len(start_lines)), (end_parsed, len(start_lines) + len(w.lines))]
+    )
+    return lines, parsed
 
 
 def header_lines(

@@ -11,7 +11,7 @@ import shapely
 import trimesh
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.worker.slicer.gcode_parse import ParsedGcode, parse_gcode
+from services.worker.slicer.gcode_parse import ParsedGcode
 from services.worker.slicer.gcode_writer import Layer, header_lines, write_body
 from services.worker.slicer.layers import plan_layers, sections
 from services.worker.slicer.mesh import orient_mesh, place_on_bed, validate_mesh
@@ -124,6 +124,14 @@ def finish_gcode(body: list[str], parsed: ParsedGcode, total_s: float, move_s: n
     return out
 
 
+def section_key(sec, mask) -> bytes:
+    """A canonical byte string of a section (1 µm grid) and its sparse mask, for the plan cache."""
+    def canon(g) -> bytes:
+        return b"" if g is None else shapely.normalize(shapely.set_precision(g, 1e-3)).wkb
+
+    return canon(sec) + b"|" + canon(mask)
+
+
 def filament_used_mm(parsed: ParsedGcode) -> float:
     """Filament pushed through the nozzle by extruding moves (retractions and their undo cancel)."""
     de = parsed.de
@@ -151,6 +159,7 @@ def slice_mesh(
     masks = _sparse_masks(secs, options)
     layers: list[Layer] = []
     pos = np.array([0.0, 0.0])
+    cache: dict[tuple[bytes, float], tuple[list[ToolPath], np.ndarray]] = {}
     for i, sec in enumerate(secs):
         paths: list[ToolPath] = []
         if i == 0 and (options.skirt_loops or options.brim_width_mm):
@@ -161,15 +170,18 @@ def slice_mesh(
                 pos = loop[-1]
         angle = options.infill_angle_deg + (90.0 if i % 2 else 0.0)
         fill = FillSettings(w, options.perimeters, options.infill_density, angle)
-        part, pos = plan_layer(sec, fill, masks[i], pos)
+        # a prismatic part repeats its section: plan each (section, direction) once
+        key = (section_key(sec, masks[i]), angle % 180.0)
+        if key not in cache:
+            cache[key] = plan_layer(sec, fill, masks[i], pos)
+        part, pos = cache[key]
         paths.extend(part)
         region = sec.buffer(w / 2)
         layers.append(Layer(i, float(plan.z[i]), float(plan.h[i]), paths, region))
     if not any(layer.paths for layer in layers):
         raise UserError("the part is too thin to print with this nozzle (no paths in any layer)")
 
-    body = write_body(layers, profile)
-    parsed = parse_gcode("\n".join(body))
+    body, parsed = write_body(layers, profile)
     est = estimate_time(parsed, profile)
     lines = finish_gcode(body, parsed, est.total_s, est.move_s)
     filament = filament_used_mm(parsed)

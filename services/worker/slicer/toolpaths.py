@@ -20,6 +20,7 @@ from shapely.geometry.base import BaseGeometry
 
 MITRE = {"join_style": "mitre", "mitre_limit": 2.0}
 MIN_PATH_MM = 0.05
+RESOLUTION_MM = 0.0125  # paths are simplified to this (PrusaSlicer's gcode_resolution)
 
 
 class Kind(str, Enum):
@@ -155,7 +156,7 @@ def plan_island(island: Polygon, w: float, perimeters: int) -> IslandPlan:
     """Perimeter loops of one island, the gaps they leave, and the infill area inside them."""
     loops: list[tuple[int, np.ndarray]] = []
     for k in range(perimeters):
-        off = island.buffer(-(w / 2 + k * w), **MITRE)
+        off = island.buffer(-(w / 2 + k * w), **MITRE).simplify(RESOLUTION_MM)
         rings = _rings(off)
         if not rings:
             break
