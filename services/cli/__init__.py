@@ -16,9 +16,11 @@ from shared.errors import UserError
 COMMAND_MODULES = [
     "services.cli.blanks",
     "services.cli.reconstruct",
+    "services.cli.synth",
     "services.cli.daemon",
     "services.cli.demo",
     "services.cli.service",
+    "services.cli.printlink",
 ]
 
 
