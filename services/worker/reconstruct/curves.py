@@ -142,7 +142,8 @@ def extract_curves(
 ) -> RefinedCurves:
     """The blank's curves from clicked points {"upper": (m, 2) px, "lower": ...} through T.
 
-    Curves the cut does not use are ignored (the caller warns about them).
+    Curves the cut does not use are ignored (the caller warns about them). The refined y are
+    clipped to [0, width]: a click within the tolerance past an edge means the cut reaches it.
     """
     grid = refined_grid(blank.length, step)
     refined: dict[str, np.ndarray | None] = {"upper": None, "lower": None}
@@ -158,7 +159,8 @@ def extract_curves(
             )
         mm, beyond = map_points(t, pts)
         check_inside(name, pts, mm, beyond, blank.length, blank.width, tol)
-        refined[name] = refine(mm[:, 0], mm[:, 1], grid)
+        # within the tolerance a click may lie past an edge: the cut ends there
+        refined[name] = np.clip(refine(mm[:, 0], mm[:, 1], grid), 0.0, blank.width)
     curves = RefinedCurves(step, grid, refined["upper"], refined["lower"])
     check_order(curves, blank)
     return curves

@@ -1,8 +1,10 @@
 """The photo with what the pipeline understood drawn on it: corners, clicks and refined curves.
 
-Drawn on a copy scaled down to at most ``max_side`` px (default 2000) on its long side: a 12 MP
-photo's full-size PNG takes about a second to encode, while a checking view needs no more; the
-drawing coordinates are scaled with it.
+Drawn on a copy shrunk by the smallest whole factor n that brings its long side to at most
+``max_side`` px (default 1600; a 4000 x 3000 photo becomes 1334 x 1000 at n = 3): a 12 MP photo's
+full-size PNG takes about a second to encode while a checking view needs no more, and averaging
+whole n x n blocks (INTER_AREA at an integer factor) is several times faster than a fractional
+resize. The drawing coordinates are scaled with it.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import numpy as np
 
 from shared.schemas.annotations import CORNER_NAMES
 
-DEFAULT_MAX_SIDE = 2000
+DEFAULT_MAX_SIDE = 1600
 COLORS = {  # BGR
     "outline": (0, 215, 255),
     "upper": (60, 60, 255),
@@ -21,8 +23,9 @@ COLORS = {  # BGR
 }
 
 
-def overlay_scale(shape: tuple[int, ...], max_side: int = DEFAULT_MAX_SIDE) -> float:
-    return min(1.0, max_side / max(shape[0], shape[1]))
+def overlay_factor(shape: tuple[int, ...], max_side: int = DEFAULT_MAX_SIDE) -> int:
+    """The whole shrink factor n >= 1 for an image of shape (h, w, ...)."""
+    return max(1, -(-max(shape[0], shape[1]) // max_side))
 
 
 def draw_overlay(
@@ -35,12 +38,14 @@ def draw_overlay(
     """A BGR copy (≤ max_side px) with the blade outline O-P-R-Q, the corners labelled, the
     refined curves as lines and the clicked points as dots. All inputs in photo px: corners (4, 2),
     clicks / refined {name: (m, 2)}."""
-    k = overlay_scale(image.shape, max_side)
-    if k < 1.0:
-        size = (max(1, round(image.shape[1] * k)), max(1, round(image.shape[0] * k)))
-        canvas = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    n = overlay_factor(image.shape, max_side)
+    if n > 1:
+        h, w = image.shape[:2]
+        canvas = cv2.resize(image[: h - h % n, : w - w % n], None, fx=1 / n, fy=1 / n,
+                            interpolation=cv2.INTER_AREA)
+        k = 1.0 / n
     else:
-        canvas = image.copy()
+        canvas, k = image.copy(), 1.0
     if canvas.ndim == 2:
         canvas = cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
     side = max(canvas.shape[:2])
@@ -54,8 +59,12 @@ def draw_overlay(
 
     cv2.polylines(canvas, [fixed(corners_px)], True, COLORS["outline"], thick, cv2.LINE_AA, shift)
     for name, pts in refined_px.items():
-        if len(pts) > 1:
-            cv2.polylines(canvas, [fixed(pts)], False, COLORS[name], thick, cv2.LINE_AA, shift)
+        line = fixed(pts)
+        if len(line) > 1:
+            # 0.02 mm steps are below a canvas pixel: drop vertices within 1/4 px of the line
+            # (anti-aliased thick polylines cost per vertex)
+            line = cv2.approxPolyDP(line.reshape(-1, 1, 2), 0.25 * (1 << shift), False)
+            cv2.polylines(canvas, [line], False, COLORS[name], thick, cv2.LINE_AA, shift)
     r = max(2, 2 * thick)
     for name, pts in clicks.items():
         for p in fixed(pts):

@@ -7,6 +7,7 @@ array is the pixels as stored in the file.
 from __future__ import annotations
 
 import io
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +43,7 @@ class PhotoInfo:
         return self.width * self.height / 1e6
 
 
-def _read_bytes(source: Path | bytes) -> bytes:
+def read_photo_bytes(source: Path | bytes) -> bytes:
     if isinstance(source, (bytes, bytearray, memoryview)):
         data = bytes(source)
     else:
@@ -73,9 +74,11 @@ def photo_info(data: bytes, max_megapixels: float = 100) -> PhotoInfo:
                     orientation = int(im.getexif().get(EXIF_ORIENTATION_TAG, 1))
                 except Exception:  # a corrupt EXIF block does not make the pixels unusable
                     orientation = 1
-        except Image.DecompressionBombError as e:
+        except Image.DecompressionBombError as e:  # beyond Pillow's own limit (~179 MP)
+            found = re.search(r"\((\d+) pixels\)", str(e))
+            size = f" ({int(found.group(1)) / 1e6:.1f} megapixels)" if found else ""
             raise PhotoTooLarge(
-                f"photo is over {max_megapixels:g} megapixels ({e})"
+                f"photo is too large{size}, over the limit of {max_megapixels:g} megapixels"
             ) from None
         except UnidentifiedImageError:
             raise PhotoError("photo is not a readable image (expected JPEG, PNG, TIFF, BMP or WebP)") from None
@@ -112,12 +115,12 @@ def load_photo(source: Path | bytes, max_megapixels: float = 100) -> np.ndarray:
     Raises ``PhotoError`` (a ``UserError``) for an unreadable or non-image file and
     ``PhotoTooLarge`` for more than ``max_megapixels``, checked from the header before decoding.
     """
-    data = _read_bytes(source)
+    data = read_photo_bytes(source)
     return decode_photo(data, photo_info(data, max_megapixels))
 
 
 def load_photo_with_info(source: Path | bytes, max_megapixels: float = 100) -> tuple[np.ndarray, PhotoInfo]:
     """``load_photo`` plus the header facts (for the report's warnings, e.g. EXIF orientation)."""
-    data = _read_bytes(source)
+    data = read_photo_bytes(source)
     info = photo_info(data, max_megapixels)
     return decode_photo(data, info), info

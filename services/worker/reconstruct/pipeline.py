@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
@@ -24,7 +25,7 @@ from services.worker.reconstruct import mesh as mesh_mod
 from services.worker.reconstruct import overlay as overlay_mod
 from services.worker.reconstruct import rectify as rectify_mod
 from services.worker.reconstruct import sections as sections_mod
-from services.worker.reconstruct.photo import PhotoInfo, load_photo_with_info
+from services.worker.reconstruct.photo import PhotoInfo, decode_photo, photo_info, read_photo_bytes
 from shared.errors import UserError
 from shared.files import staged_outputs
 from shared.schemas.annotations import Annotations
@@ -103,15 +104,28 @@ def _clicks(annotations: Annotations) -> dict[str, np.ndarray | None]:
     return out
 
 
-def reconstruct(image: np.ndarray, annotations: Annotations, blank: BlankSpec,
-                options: ReconstructOptions | None = None) -> Reconstruction:
-    """Run every stage on a decoded photo (h, w, 3) uint8; ``UserError`` for unusable input."""
-    opt = options or ReconstructOptions()
-    timings: dict[str, float] = {}
+@dataclass
+class Plan:
+    """What the annotations and the blank determine, before any pixel is looked at."""
+
+    homography: np.ndarray  # (3, 3) photo px → blade mm
+    corners_px: np.ndarray  # (4, 2)
+    photo_px_per_mm: float
+    layout: rectify_mod.RectifiedLayout
+    clicks: dict[str, np.ndarray | None]  # px
+    curves: curves_mod.RefinedCurves
+    warnings: list[str]
+
+
+def plan(annotations: Annotations, blank: BlankSpec, photo_size: tuple[int, int],
+         options: ReconstructOptions, timings: dict[str, float]) -> Plan:
+    """Validate the corners and curves and fix the rectified layout; photo_size (w, h) px.
+
+    Every check on the user's input is here, so a bad request fails in milliseconds.
+    """
     warnings: list[str] = []
     if annotations.blank != blank.name:
         warnings.append(f"the annotations name blank {annotations.blank!r}; reconstructed with {blank.name!r}")
-
     with _timed(timings, "homography"):
         quad = hg.corner_array(annotations.corners)
         hg.validate_corners(quad)
@@ -122,54 +136,74 @@ def reconstruct(image: np.ndarray, annotations: Annotations, blank: BlankSpec,
                 "corners run O → P → R → Q the way a mirror image does: either O/Q and P/R are "
                 "swapped or the photo is mirrored, and the key will be the mirror image"
             )
-        h, w = image.shape[:2]
+        w, h = photo_size
         outside = [n for n, p in zip(hg.CORNER_NAMES, quad, strict=True)
-                   if not (0 <= p[0] <= w - 1 and 0 <= p[1] <= h - 1)]
+                   if not (-0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5)]
         if outside:
             warnings.append(f"corner{'s' if len(outside) > 1 else ''} {', '.join(outside)} outside the photo")
-
     clicks = _clicks(annotations)
     with _timed(timings, "curves"):
-        curves = curves_mod.extract_curves(t, clicks, blank, opt.step_mm, opt.outside_tolerance_mm)
-        unused = [n for n, v in clicks.items() if v is not None and n not in blank.cut.curves]
-        for n in unused:
-            warnings.append(f"curves.{n} ignored: a {blank.cut.value} cut uses only {', '.join(blank.cut.curves)}")
+        curves = curves_mod.extract_curves(t, clicks, blank, options.step_mm, options.outside_tolerance_mm)
+        for n, v in clicks.items():
+            if v is not None and n not in blank.cut.curves:
+                warnings.append(f"curves.{n} ignored: a {blank.cut.value} cut uses only {', '.join(blank.cut.curves)}")
+    k = options.px_per_mm if options.px_per_mm is not None else rectify_mod.auto_px_per_mm(photo_k)
+    layout = rectify_mod.make_layout(blank.length, blank.width, k, options.margin_mm)
+    return Plan(t, quad, photo_k, layout, clicks, curves, warnings)
 
+
+def render_images(image: np.ndarray, p: Plan, blank: BlankSpec, options: ReconstructOptions,
+                  timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """rectified (rows, cols, 3) and overlay (h', w', 3) uint8 BGR."""
     with _timed(timings, "rectify"):
-        k = opt.px_per_mm if opt.px_per_mm is not None else rectify_mod.auto_px_per_mm(photo_k)
-        layout = rectify_mod.make_layout(blank.length, blank.width, k, opt.margin_mm)
-        rectified = rectify_mod.rectify(image, t, layout)
-
-    with _timed(timings, "sections"):
-        points = sections_mod.point_cloud(blank, curves, opt.point_spacing_mm, opt.handle_pitch_mm)
-
-    with _timed(timings, "mesh"):
-        key = mesh_mod.key_mesh(blank, curves)
-        info = mesh_mod.mesh_summary(key)
-
-    with _timed(timings, "volume"):
-        volume = mesh_mod.analytic_volume(blank, curves.x, curves.upper, curves.lower)
-
+        rectified = rectify_mod.rectify(image, p.homography, p.layout)
     with _timed(timings, "overlay"):
-        t_inv = np.linalg.inv(t)
+        t_inv = np.linalg.inv(p.homography)
         refined_px = {
-            n: hg.apply_homography(t_inv, np.column_stack([curves.x, getattr(curves, n)]))
+            n: hg.apply_homography(t_inv, np.column_stack([p.curves.x, getattr(p.curves, n)]))
             for n in blank.cut.curves
         }
-        shown = {n: v for n, v in clicks.items() if v is not None}
-        overlay = overlay_mod.draw_overlay(image, quad, shown, refined_px, opt.overlay_max_side)
+        shown = {n: v for n, v in p.clicks.items() if v is not None}
+        overlay = overlay_mod.draw_overlay(image, p.corners_px, shown, refined_px, options.overlay_max_side)
+    return rectified, overlay
 
+
+def build_solid(p: Plan, blank: BlankSpec, options: ReconstructOptions, timings: dict[str, float]
+                ) -> tuple[np.ndarray, mesh_mod.KeyMesh, dict, float, list[str]]:
+    """points (n, 3) mm, the mesh, its summary, the analytic volume (mm³) and warnings."""
+    with _timed(timings, "sections"):
+        points = sections_mod.point_cloud(blank, p.curves, options.point_spacing_mm, options.handle_pitch_mm)
+    with _timed(timings, "mesh"):
+        key = mesh_mod.key_mesh(blank, p.curves)
+        info = mesh_mod.mesh_summary(key)
+    with _timed(timings, "volume"):
+        volume = mesh_mod.analytic_volume(blank, p.curves.x, p.curves.upper, p.curves.lower)
+    warnings = []
     if not info["watertight"]:  # pragma: no cover - the CSG guarantees it; say so if it ever fails
         warnings.append("the mesh is not watertight")
     rel = abs(info["volume_mm3"] - volume) / volume
-    if rel > 1e-3:
+    if rel > 1e-3:  # pragma: no cover - same
         warnings.append(f"the mesh volume differs from the analytic volume by {100 * rel:.2f}%")
-    return Reconstruction(blank, t, quad, photo_k, layout, rectified, overlay, curves, points,
-                          key, info, volume, timings, warnings)
+    return points, key, info, volume, warnings
+
+
+def reconstruct(image: np.ndarray, annotations: Annotations, blank: BlankSpec,
+                options: ReconstructOptions | None = None) -> Reconstruction:
+    """Run every stage on a decoded photo (h, w, 3) uint8, in memory; ``UserError`` for bad input."""
+    opt = options or ReconstructOptions()
+    timings: dict[str, float] = {}
+    p = plan(annotations, blank, (image.shape[1], image.shape[0]), opt, timings)
+    rectified, overlay = render_images(image, p, blank, opt, timings)
+    points, key, info, volume, warnings = build_solid(p, blank, opt, timings)
+    return Reconstruction(blank, p.homography, p.corners_px, p.photo_px_per_mm, p.layout, rectified,
+                          overlay, p.curves, points, key, info, volume, timings, p.warnings + warnings)
 
 
 def _png(image: np.ndarray, level: int) -> bytes:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    # Photographic pixels rarely repeat, so LZ77 matching costs time and gains little: Huffman
+    # coding of libpng's filtered rows alone is ~1.5x faster for a file ~15% smaller than level 1.
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+    ok, buf = cv2.imencode(".png", image, params)
     if not ok:  # pragma: no cover - encoding a uint8 BGR array cannot fail short of memory
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
@@ -208,32 +242,55 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
     """Decode, reconstruct and write key.stl, points.ply, curves.json, rectified.png,
     overlay.png and report.json into ``outdir`` all together; returns the report.
 
-    Nothing is created in ``outdir`` unless every stage succeeded.
+    The photo's header is checked first, then the annotations; nothing is created in ``outdir``
+    unless every stage succeeded. The pixel work (decode → rectify → overlay → PNG) runs in a
+    second thread while this one builds the solid, which needs no pixels: both are mostly C code
+    that releases the GIL, so on two cores the run takes about the longer of the two.
     """
     opt = options or ReconstructOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
-    with _timed(timings, "decode"):
-        image, info = load_photo_with_info(photo, opt.max_megapixels)
-    rec = reconstruct(image, annotations, blank, opt)
-    timings.update(rec.timings)
+    data = read_photo_bytes(photo)
+    with _timed(timings, "header"):
+        info = photo_info(data, opt.max_megapixels)
+    p = plan(annotations, blank, (info.width, info.height), opt, timings)
+    image_times: dict[str, float] = {}
+
+    def pixel_work() -> dict[str, bytes]:
+        with _timed(image_times, "decode"):
+            image = decode_photo(data, info)
+        rectified, overlay = render_images(image, p, blank, opt, image_times)
+        with _timed(image_times, "encode_png"):
+            return {"rectified.png": _png(rectified, opt.png_compression),
+                    "overlay.png": _png(overlay, opt.png_compression)}
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="keyprint-pixels") as pool:
+        pixels = pool.submit(pixel_work)
+        try:
+            points, key, info_mesh, volume, more = build_solid(p, blank, opt, timings)
+            with _timed(timings, "encode_solid"):
+                blobs = {
+                    "key.stl": mesh_mod.stl_bytes(key),
+                    "points.ply": sections_mod.ply_bytes(points),
+                    "curves.json": json.dumps(p.curves.as_json()).encode(),
+                }
+        finally:
+            images = pixels.result()  # a photo error (corrupt pixels) is raised here
+    blobs.update(images)
+    timings.update(image_times)
+    warnings = p.warnings + more
     if info.exif_orientation != 1:
-        rec.warnings.append(
+        warnings.append(
             f"the photo's EXIF orientation is {info.exif_orientation}: a viewer shows it rotated or "
             "flipped, but annotations are read in stored-pixel coordinates"
         )
-    with _timed(timings, "encode"):
-        blobs = {
-            "key.stl": mesh_mod.stl_bytes(rec.mesh),
-            "points.ply": sections_mod.ply_bytes(rec.points),
-            "curves.json": json.dumps(rec.curves.as_json()).encode(),
-            "rectified.png": _png(rec.rectified, opt.png_compression),
-            "overlay.png": _png(rec.overlay, opt.png_compression),
-        }
+    rec = Reconstruction(blank, p.homography, p.corners_px, p.photo_px_per_mm, p.layout,
+                         np.empty((0, 0, 3), np.uint8), np.empty((0, 0, 3), np.uint8), p.curves,
+                         points, key, info_mesh, volume, timings, warnings)
     with staged_outputs(Path(outdir)) as stage:
         with _timed(timings, "write"):
-            for name, data in blobs.items():
-                (stage / name).write_bytes(data)
+            for name, blob in blobs.items():
+                (stage / name).write_bytes(blob)
         timings["total"] = time.perf_counter() - t_start
         report = build_report(rec, info, timings)
         (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")

@@ -90,17 +90,21 @@ def section_regions(blank: BlankSpec, x: np.ndarray, upper: np.ndarray | None,
 
 
 def sample_boundaries(regions: np.ndarray, xs: np.ndarray, spacing: float) -> np.ndarray:
-    """Points (n, 3) mm at equal intervals <= spacing along every ring of every section."""
+    """Points (n, 3) float32 mm at equal intervals <= spacing along every ring of every section."""
     rings, owner = shapely.get_parts(shapely.boundary(regions), return_index=True)
     if len(rings) == 0:
-        return np.empty((0, 3))
-    dense = shapely.segmentize(rings, spacing)
-    yz, ring = shapely.get_coordinates(dense, return_index=True)
-    last_of_ring = np.ones(len(ring), bool)
-    last_of_ring[:-1] = ring[1:] != ring[:-1]  # a ring's closing point repeats its first
-    keep = ~last_of_ring
+        return np.empty((0, 3), np.float32)
+    yz, ring = shapely.get_coordinates(shapely.segmentize(rings, spacing), return_index=True)
+    # each ring's coordinates are contiguous and its closing point repeats its first: drop it
+    keep = np.empty(len(ring), bool)
+    np.not_equal(ring[1:], ring[:-1], out=keep[:-1])
+    keep[-1] = True
+    np.logical_not(keep, out=keep)
     yz, ring = yz[keep], ring[keep]
-    return np.column_stack([xs[owner[ring]], yz])
+    out = np.empty((len(yz), 3), np.float32)
+    out[:, 0] = xs[owner][ring]
+    out[:, 1:] = yz
+    return out
 
 
 def handle_points(blank: BlankSpec, spacing: float, pitch: float) -> np.ndarray:
@@ -111,17 +115,28 @@ def handle_points(blank: BlankSpec, spacing: float, pitch: float) -> np.ndarray:
     yz = shapely.get_coordinates(rect)[:-1]
     n = max(int(np.ceil(hl / pitch - 1e-9)), 1)
     hx = np.linspace(-hl, 0.0, n + 1)
-    return np.column_stack([np.repeat(hx, len(yz)), np.tile(yz, (len(hx), 1))])
+    out = np.empty((len(hx) * len(yz), 3), np.float32)
+    out[:, 0] = np.repeat(hx, len(yz))
+    out[:, 1:] = np.tile(yz, (len(hx), 1))
+    return out
+
+
+def blade_points(blank: BlankSpec, curves: RefinedCurves,
+                 spacing: float = DEFAULT_POINT_SPACING_MM) -> np.ndarray:
+    """The blade's sections at every refined x (and at the division): (n, 3) float32 mm."""
+    x, u, lo = grid_with_division(curves, blank)
+    regions, xs = section_regions(blank, x, u, lo)
+    return sample_boundaries(regions, xs, spacing)
 
 
 def point_cloud(blank: BlankSpec, curves: RefinedCurves,
                 spacing: float = DEFAULT_POINT_SPACING_MM,
                 handle_pitch: float = DEFAULT_HANDLE_PITCH_MM) -> np.ndarray:
-    """The key's point cloud (n, 3) float64 mm: blade sections at every refined x, then the handle."""
-    x, u, lo = grid_with_division(curves, blank)
-    regions, xs = section_regions(blank, x, u, lo)
-    blade = sample_boundaries(regions, xs, spacing)
-    return np.concatenate([blade, handle_points(blank, spacing, handle_pitch)])
+    """The key's point cloud (n, 3) float32 mm: blade sections at every refined x, then the handle.
+
+    float32 (what points.ply stores) keeps 1e-5 mm over a key's size at half the memory traffic.
+    """
+    return np.concatenate([blade_points(blank, curves, spacing), handle_points(blank, spacing, handle_pitch)])
 
 
 def ply_bytes(points: np.ndarray) -> bytes:

@@ -1,0 +1,21 @@
+"""Blanks for the reconstruction tests: the seeded ones, read from the seed file (no database)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from shared.schemas.blank import BlankSpec
+
+SEED = Path(__file__).resolve().parents[4] / "shared" / "seed" / "blanks.json"
+
+
+def seeded_blanks() -> dict[str, BlankSpec]:
+    return {b["name"]: BlankSpec.model_validate(b) for b in json.loads(SEED.read_text())}
+
+
+@pytest.fixture(scope="session")
+def blanks() -> dict[str, BlankSpec]:
+    return seeded_blanks()
