@@ -1,0 +1,239 @@
+"""Sub-pixel edges along profiles, and robust straight lines through them.
+
+Every search here works in the blade frame (mm) through a homography ``H`` (mm → photo px): a
+profile is a short segment across the expected edge, sampled in mm and read from the photo by
+bilinear interpolation. That is the rectified blade image's gradient along the normal, without
+ever resampling the photo into a rectified raster first (which would blur it once more).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(h, w) float32 luminance from a (h, w) or (h, w, 3) BGR uint8/float image."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+    return np.ascontiguousarray(image, dtype=np.float32)
+
+
+def apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(..., 2) points mapped through the 3x3 homography ``H``."""
+    p = np.asarray(pts, dtype=float)
+    flat = p.reshape(-1, 2)
+    q = flat @ H[:, :2].T + H[:, 2]
+    return (q[:, :2] / q[:, 2:3]).reshape(p.shape)
+
+
+def homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """3x3 ``H`` with ``dst ~ H src`` from 4+ correspondences ((n, 2) each), least squares."""
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if len(src) == 4:
+        return cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32)).astype(float)
+    H, _ = cv2.findHomography(src, dst, 0)
+    return H
+
+
+def sample(gray: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``gray`` at ``px`` (..., 2) (x, y) photo pixels; outside → edge value."""
+    shape = px.shape[:-1]
+    flat = px.reshape(-1, 2).astype(np.float32)
+    n = len(flat)
+    cols = 1024  # remap wants both map sides below 32767
+    rows = max(1, -(-n // cols))
+    m = np.zeros((rows * cols, 2), np.float32)
+    m[:n] = flat
+    m = m.reshape(rows, cols, 2)
+    v = cv2.remap(gray, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return v.reshape(-1)[:n].reshape(shape)
+
+
+@dataclass
+class EdgeHits:
+    """Up to ``k`` candidate edges on each of ``n`` profiles.
+
+    ``offset`` (n, k) mm along the profile's normal from its base point (NaN where none);
+    ``strength`` (n, k) |gradient| in grey levels per mm; ``sign`` (n, k) +1 where the image gets
+    brighter along the normal; ``noise``: a robust estimate of the gradient's noise (same unit).
+    """
+
+    offset: np.ndarray
+    strength: np.ndarray
+    sign: np.ndarray
+    noise: float
+
+    def best(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) offset and strength of the strongest candidate per profile."""
+        return self.offset[:, 0], self.strength[:, 0]
+
+
+def find_edges(
+    gray: np.ndarray,
+    H: np.ndarray,
+    base: np.ndarray,
+    normal: np.ndarray,
+    half_range: float,
+    step: float,
+    k: int = 3,
+    smooth: float = 1.0,
+    noise: float | None = None,
+) -> EdgeHits:
+    """Candidate edges on profiles ``base + t * normal``, ``|t| <= half_range`` (mm).
+
+    ``base``/``normal`` (n, 2) mm (normals unit length); ``step`` mm between samples (about half a
+    photo pixel); ``smooth`` the Gaussian sigma in samples applied along the profile before the
+    derivative, which tames sensor noise and JPEG ringing without moving a symmetric edge.
+    Sub-sample position from a parabola through the gradient peak and its two neighbours.
+    ``noise``: the gradient's noise level if known; otherwise it is estimated from the samples
+    away from each profile's strongest edge (the blur of the edge itself is not noise).
+    """
+    n = len(base)
+    t = np.arange(-half_range, half_range + step / 2, step)
+    pts = base[:, None, :] + t[None, :, None] * normal[:, None, :]
+    prof = sample(gray, apply_h(H, pts)).astype(np.float64)
+    if smooth > 0:
+        r = max(1, int(3 * smooth))
+        ker = np.exp(-0.5 * (np.arange(-r, r + 1) / smooth) ** 2)
+        ker /= ker.sum()
+        padded = np.pad(prof, ((0, 0), (r, r)), mode="edge")
+        prof = _conv_rows(padded, ker)
+    g = np.gradient(prof, step, axis=1)  # grey levels per mm
+    a = np.abs(g)
+    m = a.shape[1]
+    if noise is None:
+        far = np.abs(np.arange(m)[None, :] - np.argmax(a, axis=1)[:, None]) > 4 + 3 * smooth
+        quiet = g[far]
+        if quiet.size < 50:
+            quiet = g.reshape(-1)
+        noise = float(1.4826 * np.median(np.abs(quiet - np.median(quiet))) + 1e-6)
+    is_max = np.zeros_like(a, dtype=bool)
+    is_max[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] > a[:, 2:])
+    score = np.where(is_max, a, 0.0)
+    order = np.argsort(-score, axis=1)[:, :k]
+    rows = np.arange(n)[:, None]
+    sc = score[rows, order]
+    i = np.clip(order, 1, m - 2)
+    y0, y1, y2 = a[rows, i - 1], a[rows, i], a[rows, i + 1]
+    den = y0 - 2 * y1 + y2
+    frac = np.where(np.abs(den) > 1e-12, 0.5 * (y0 - y2) / np.where(den == 0, 1, den), 0.0)
+    frac = np.clip(frac, -0.5, 0.5)
+    off = t[i] + frac * step
+    valid = sc > 0
+    return EdgeHits(
+        offset=np.where(valid, off, np.nan),
+        strength=np.where(valid, sc, 0.0),
+        sign=np.where(valid, np.sign(g[rows, i]), 0.0),
+        noise=noise,
+    )
+
+
+def _conv_rows(padded: np.ndarray, ker: np.ndarray) -> np.ndarray:
+    """Valid 1-D convolution of every row with ``ker`` (odd length), vectorised."""
+    r = len(ker) // 2
+    m = padded.shape[1] - 2 * r
+    out = np.zeros((padded.shape[0], m))
+    for j, w in enumerate(ker):
+        out += w * padded[:, j : j + m]
+    return out
+
+
+@dataclass
+class LineFit:
+    """A line ``a x + b y + c = 0`` (``a² + b² = 1``) in photo px, with its support."""
+
+    abc: np.ndarray  # (3,)
+    inliers: int
+    candidates: int  # profiles that had any candidate
+    rms: float  # px, inliers' distance to the line
+    spread: float  # px, extent of the inliers along the line
+    ok: bool
+
+
+def fit_line(
+    pts: np.ndarray,
+    weights: np.ndarray,
+    profile_id: np.ndarray,
+    tol: float,
+    rng: np.random.Generator,
+    iterations: int = 200,
+) -> LineFit | None:
+    """RANSAC over candidate edge points (m, 2) px, then weighted total least squares on inliers.
+
+    Each profile contributes at most one inlier (its closest candidate), so a doubled edge or
+    clutter beside the true edge cannot vote twice. ``tol`` px is the inlier band.
+    """
+    good = np.isfinite(pts).all(axis=1) & (weights > 0)
+    pts, weights, profile_id = pts[good], weights[good], profile_id[good]
+    nprof = len(np.unique(profile_id))
+    if nprof < 4:
+        return None
+    best, best_score = None, -1.0
+    m = len(pts)
+    for _ in range(iterations):
+        i, j = rng.integers(0, m, 2)
+        if profile_id[i] == profile_id[j]:
+            continue
+        d = pts[j] - pts[i]
+        L = np.hypot(*d)
+        if L < 1e-6:
+            continue
+        nrm = np.array([-d[1], d[0]]) / L
+        dist = np.abs((pts - pts[i]) @ nrm)
+        inl = dist < tol
+        score = _unique_score(inl, dist, weights, profile_id, tol)
+        if score > best_score:
+            best_score, best = score, (nrm, -nrm @ pts[i])
+    if best is None:
+        return None
+    nrm, c = best
+    for _ in range(3):  # re-fit on inliers, one per profile
+        dist = np.abs(pts @ nrm + c)
+        sel = _one_per_profile(dist, profile_id, tol)
+        if sel.sum() < 3:
+            return None
+        p, w = pts[sel], weights[sel]
+        mu = (p * w[:, None]).sum(0) / w.sum()
+        q = (p - mu) * np.sqrt(w)[:, None]
+        _, _, vt = np.linalg.svd(q, full_matrices=False)
+        nrm = vt[-1]
+        c = -nrm @ mu
+    dist = pts[sel] @ nrm + c
+    along = pts[sel] @ np.array([-nrm[1], nrm[0]])
+    return LineFit(
+        abc=np.array([nrm[0], nrm[1], c]),
+        inliers=int(sel.sum()),
+        candidates=nprof,
+        rms=float(np.sqrt(np.mean(dist**2))),
+        spread=float(along.max() - along.min()),
+        ok=True,
+    )
+
+
+def _one_per_profile(dist: np.ndarray, pid: np.ndarray, tol: float) -> np.ndarray:
+    order = np.lexsort((dist, pid))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pid[order][1:] != pid[order][:-1]
+    sel = np.zeros(len(dist), dtype=bool)
+    chosen = order[first]
+    sel[chosen[dist[chosen] < tol]] = True
+    return sel
+
+
+def _unique_score(inl, dist, w, pid, tol) -> float:
+    if not inl.any():
+        return 0.0
+    sel = _one_per_profile(np.where(inl, dist, np.inf), pid, tol)
+    return float((w[sel] * (1.0 - (dist[sel] / tol) ** 2)).sum())
+
+
+def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
+    """(2,) px where two lines ``abc`` meet, or None when nearly parallel."""
+    p = np.cross(l1, l2)
+    if abs(p[2]) < 1e-9 * max(1.0, np.abs(p[:2]).max()):
+        return None
+    return p[:2] / p[2]
