@@ -31,6 +31,9 @@ class SliceOptions(BaseModel):
     perimeters: int = Field(default=2, ge=1, le=10)
     infill_density: float = Field(default=1.0, gt=0, le=1.0, description="1.0 = 100% (solid)")
     infill_angle_deg: float = Field(default=45.0, description="alternates ±90° every layer")
+    infill_overlap: float = Field(
+        default=0.0, ge=0, le=0.5, description="fraction of a line width infill reaches into perimeters"
+    )
     top_solid_layers: int = Field(default=5, ge=0, le=50)
     bottom_solid_layers: int = Field(default=4, ge=0, le=50)
     skirt_loops: int = Field(default=1, ge=0, le=10)
@@ -169,7 +172,7 @@ def slice_mesh(
                 paths.append(ToolPath(loop, Kind.skirt, w))
                 pos = loop[-1]
         angle = options.infill_angle_deg + (90.0 if i % 2 else 0.0)
-        fill = FillSettings(w, options.perimeters, options.infill_density, angle)
+        fill = FillSettings(w, options.perimeters, options.infill_density, angle, options.infill_overlap)
         # a prismatic part repeats its section: plan each (section, direction) once
         key = (section_key(sec, masks[i]), angle % 180.0)
         if key not in cache:

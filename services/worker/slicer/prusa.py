@@ -77,7 +77,7 @@ def prusa_config(profile: PrinterProfile, options: SliceOptions) -> dict[str, st
         "top_fill_pattern": "rectilinear",
         "bottom_fill_pattern": "rectilinear",
         "fill_angle": f"{o.infill_angle_deg:g}",
-        "infill_overlap": "10%",
+        "infill_overlap": f"{o.infill_overlap * 100:g}%",
         "extrusion_width": f"{p.line_width_mm:g}",
         "first_layer_extrusion_width": f"{p.line_width_mm:g}",
         "perimeter_extrusion_width": f"{p.line_width_mm:g}",

@@ -3,7 +3,8 @@
 Coordinates in mm on the bed. Paths are centrelines; each extrudes a bead of its ``width`` (mm)
 and the layer's height, so a region of area A filled edge to edge takes length A / width.
 Perimeter k's centreline is the section offset inwards by (k + 1/2) widths, infill lines are
-spaced one width apart and stop half a width short of the innermost perimeter, and whatever
+spaced one width apart and end on the innermost perimeter's inner edge (so each bead's rectangle E-model
+fills its area exactly; ``overlap`` pushes them a little further in, like PrusaSlicer's infill_overlap), and whatever
 the perimeters leave uncovered (thin walls, sharp corners) is gap-filled with beads whose width
 is chosen so the gap's area is filled exactly.
 """
@@ -47,6 +48,7 @@ class FillSettings:
     perimeters: int = 2
     infill_density: float = 1.0  # 0..1; 1 = solid everywhere
     angle_deg: float = 45.0  # this layer's infill direction
+    overlap: float = 0.0  # infill lines reach this fraction of a width into the perimeters
 
 
 def polygons(geom: BaseGeometry) -> list[Polygon]:
@@ -251,11 +253,11 @@ def plan_layer(
         if fill.infill_density < 0.999 and sparse_mask is not None and not sparse_mask.is_empty:
             sparse = plan.inner.intersection(sparse_mask)
             solid = plan.inner.difference(sparse_mask)
-        segs = scan_segments(solid, fill.angle_deg, w, shrink=w / 2)
+        segs = scan_segments(solid, fill.angle_deg, w, shrink=-fill.overlap * w)
         ordered, pos = order_segments(segs, pos)
         paths.extend(ToolPath(s, Kind.solid_infill, w) for s in ordered)
         if sparse is not None and not sparse.is_empty:
-            segs = scan_segments(sparse, fill.angle_deg, w / fill.infill_density, shrink=w / 2)
+            segs = scan_segments(sparse, fill.angle_deg, w / fill.infill_density, shrink=-fill.overlap * w)
             ordered, pos = order_segments(segs, pos)
             paths.extend(ToolPath(s, Kind.sparse_infill, w) for s in ordered)
     return paths, pos
