@@ -7,6 +7,7 @@
 // middle button or Space held to pan. Keys: 1/2/3 or C/U/L modes, Ctrl+Z undo,
 // Ctrl+Shift+Z / Ctrl+Y redo, Delete, arrows nudge (Shift ×10), F fit, +/− zoom, Esc deselect.
 
+import { asStored } from "./exif.js";
 import { apply, bladeHomography, invert } from "./homography.js";
 
 export const CORNERS = ["O", "P", "R", "Q"];
@@ -65,8 +66,10 @@ export class Annotator {
     this.work?.close?.();
   }
 
+  /** Decode the photo as stored (see exif.js); returns the EXIF orientation it carried, if any. */
   async load(blob) {
-    const full = await createImageBitmap(blob);
+    const { bytes, orientation } = asStored(await blob.arrayBuffer());
+    const full = await createImageBitmap(new Blob([bytes], { type: blob.type }));
     const s = Math.min(1, WORKING_MAX / Math.max(full.width, full.height));
     const work = s < 1
       ? await createImageBitmap(full, { resizeWidth: Math.round(full.width * s), resizeHeight: Math.round(full.height * s), resizeQuality: "high" })
@@ -90,6 +93,7 @@ export class Annotator {
     this.mode = "corners";
     this.fit();
     this.changed();
+    return orientation;
   }
 
   setBlade(L, W, curveNames) {
@@ -233,12 +237,14 @@ export class Annotator {
     this.requestDraw();
   }
 
+  // Photo coordinates follow the pipeline (OpenCV): the centre of the top-left pixel is (0, 0),
+  // so pixel i spans [i - ½, i + ½] and the image is drawn from -½.
   toScreen(x, y) {
-    return [x * this.view.scale + this.view.ox, y * this.view.scale + this.view.oy];
+    return [(x + 0.5) * this.view.scale + this.view.ox, (y + 0.5) * this.view.scale + this.view.oy];
   }
 
   toPhoto(sx, sy) {
-    return [(sx - this.view.ox) / this.view.scale, (sy - this.view.oy) / this.view.scale];
+    return [(sx - this.view.ox) / this.view.scale - 0.5, (sy - this.view.oy) / this.view.scale - 0.5];
   }
 
   /** Page (viewport) coordinates of a photo pixel: what a test or a script clicks. */
@@ -292,7 +298,7 @@ export class Annotator {
         return;
       }
       const p = this.toPhoto(sx, sy);
-      if (p[0] < 0 || p[1] < 0 || p[0] > this.W || p[1] > this.H) return;
+      if (p[0] < -0.5 || p[1] < -0.5 || p[0] > this.W - 0.5 || p[1] > this.H - 0.5) return;
       if (this.mode === "corners") {
         const n = this.nextCorner();
         if (!n) { this.selected = null; this.requestDraw(); return; }
@@ -465,7 +471,7 @@ export class Annotator {
     if (!this.pointer || !this.full || (this.drag && this.drag.kind === "pan")) { L.hidden = true; return; }
     const [sx, sy] = this.pointer;
     const [px, py] = this.toPhoto(sx, sy);
-    if (px < 0 || py < 0 || px > this.W || py > this.H) { L.hidden = true; return; }
+    if (px < -0.5 || py < -0.5 || px > this.W - 0.5 || py > this.H - 0.5) { L.hidden = true; return; }
     L.hidden = false;
     const size = L.width;
     const zoom = Math.max(this.view.scale * 4, 2); // screen px per photo px inside the loupe
@@ -474,7 +480,7 @@ export class Annotator {
     ctx.imageSmoothingEnabled = zoom < 3;
     ctx.fillStyle = "#0d1117";
     ctx.fillRect(0, 0, size, size);
-    ctx.drawImage(this.full, px - half, py - half, half * 2, half * 2, 0, 0, size, size);
+    ctx.drawImage(this.full, px + 0.5 - half, py + 0.5 - half, half * 2, half * 2, 0, 0, size, size);
     const T = (x, y) => [(x - px) * zoom + size / 2, (y - py) * zoom + size / 2];
     this.drawMarks(ctx, T, 1);
     ctx.strokeStyle = "rgba(255,255,255,0.9)";

@@ -32,12 +32,10 @@ export function parseGcode(text) {
     if (sc >= 0) {
       const comment = line.slice(sc + 1).trim();
       line = line.slice(0, sc);
-      if (/^LAYER:/i.test(comment)) {
+      if (/^LAYER:/i.test(comment) || /^LAYER_CHANGE/i.test(comment)) {
+        // the layer's Z is where its first extrusion happens (the Z move follows the comment)
         layerByComment = true;
-        openLayer(z);
-      } else if (/^LAYER_CHANGE/i.test(comment)) {
-        layerByComment = true;
-        openLayer(z);
+        openLayer(null);
       } else if (/^TYPE:/i.test(comment)) {
         const t = comment.slice(5).toLowerCase();
         type = t.includes("perimeter") || t.includes("wall") || t.includes("external") ? 2 : 3;
@@ -76,9 +74,9 @@ export function parseGcode(text) {
       if (!layerByComment) cur = null; // a new layer starts at the next extrusion
     }
     if (extruding && !cur) openLayer(z);
-    if (extruding && cur && cur.z !== z && !layerByComment) openLayer(z);
+    if (extruding && cur && cur.z !== null && cur.z !== z && !layerByComment) openLayer(z);
     if (cur && (nx !== x || ny !== y)) {
-      if (cur.z === undefined || cur.z === null) cur.z = z;
+      if (extruding && (cur.z === undefined || cur.z === null)) cur.z = z;
       pending.push(x, y, nx, ny, extruding ? type : 0);
       if (extruding) {
         bounds.minX = Math.min(bounds.minX, x, nx);

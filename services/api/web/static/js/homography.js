@@ -122,8 +122,9 @@ export function warpBlade(src, k, H, x0, y1, s, outW, outH, out) {
     const du = H[0] * dx, dv = H[3] * dx, dw = H[6] * dx;
     let o = j * outW * 4;
     for (let i = 0; i < outW; i++, o += 4) {
-      const u = (nu / nw) * k - 0.5;
-      const v = (nv / nw) * k - 0.5;
+      // photo px (pixel centres at integers) → working-copy pixel-centre index
+      const u = (nu / nw + 0.5) * k - 0.5;
+      const v = (nv / nw + 0.5) * k - 0.5;
       nu += du; nv += dv; nw += dw;
       const iu = Math.floor(u), iv = Math.floor(v);
       if (iu < 0 || iv < 0 || iu >= width - 1 || iv >= height - 1) {

@@ -197,7 +197,8 @@ export async function render(main, _params, query) {
     drop.classList.add("dropzone-small");
     drop.querySelector("strong").textContent = `${file.name} — choose another`;
     try {
-      await ann.load(file);
+      const orientation = await ann.load(file);
+      if (orientation && orientation !== 1) toast("This photo's EXIF says to rotate it; Keyprint marks and reads the pixels as stored, so it may look sideways here. That is expected.", "info");
     } catch (e) {
       file = null;
       toast(`That file is not an image the browser can read: ${e.message}`, "error");
