@@ -15,6 +15,7 @@ from shared.errors import UserError
 
 COMMAND_MODULES = [
     "services.cli.blanks",
+    "services.cli.slicing",
     "services.cli.reconstruct",
     "services.cli.synth",
     "services.cli.daemon",
