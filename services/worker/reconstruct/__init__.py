@@ -7,12 +7,12 @@ Stages, each a pure function on numpy arrays usable on its own:
 ``overlay`` (what was clicked, drawn on the photo). ``pipeline`` runs them and writes the outputs.
 """
 
+from services.worker.reconstruct.photo import load_photo
 from services.worker.reconstruct.pipeline import (
     Reconstruction,
     ReconstructOptions,
     reconstruct,
     reconstruct_to_dir,
 )
-from services.worker.reconstruct.photo import load_photo
 
 __all__ = ["Reconstruction", "ReconstructOptions", "load_photo", "reconstruct", "reconstruct_to_dir"]

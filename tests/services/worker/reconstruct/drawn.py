@@ -31,10 +31,10 @@ def truth_curves(blank: BlankSpec) -> dict:
             "lower": lambda x: 0.25 * w + 0.12 * w * np.sin(x / 3.0),
             "upper": lambda x: 0.70 * w + 0.10 * w * np.cos(x / 2.5),
         }
-    up = lambda x: w - 0.8 - 1.6 * np.abs(np.sin(x / 2.0))  # noqa: E731
+    up = lambda x: w - 0.8 - 1.6 * np.sin(x / 2.0) ** 2  # noqa: E731
     if blank.cut is Cut.edge:
         return {"upper": up}
-    return {"upper": up, "lower": lambda x: 0.8 + 1.2 * np.abs(np.cos(x / 2.0))}
+    return {"upper": up, "lower": lambda x: 0.8 + 1.2 * np.cos(x / 2.0) ** 2}
 
 
 def draw_photo(blank: BlankSpec, size: tuple[int, int] = (1600, 1200), tilt: float = 0.15,
@@ -73,7 +73,10 @@ def draw_photo(blank: BlankSpec, size: tuple[int, int] = (1600, 1200), tilt: flo
         cv2.fillPoly(image, [poly(groove)], (120, 120, 125), cv2.LINE_AA, 4)
     curves = {}
     for name, f in truth.items():
-        cx_mm = np.sort(np.concatenate([[0.0, L], rng.uniform(0, L, clicks - 2)]))
+        # evenly spread clicks with a little jitter, in a shuffled order
+        cx_mm = np.linspace(0.0, L, clicks)
+        cx_mm[1:-1] += rng.uniform(-0.2, 0.2, clicks - 2) * (L / clicks)
+        cx_mm = rng.permutation(cx_mm)
         curves[name] = apply_homography(h, np.column_stack([cx_mm, f(cx_mm)])).tolist()
     ann = Annotations.model_validate({
         "blank": blank.name,

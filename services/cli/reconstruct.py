@@ -1,0 +1,92 @@
+"""``keyprint reconstruct PHOTO ANNOTATIONS -o OUTDIR``: one photo → key.stl and its companions."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from shared.errors import UserError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reconstruct",
+        help="reconstruct a key from a photo and its annotations",
+        description="Reconstruct a key from one photo and its annotations (corners O, P, R, Q and "
+        "the cut's curves, in photo pixels): writes key.stl, points.ply, curves.json, "
+        "rectified.png, overlay.png and report.json into OUTDIR, all or nothing.",
+    )
+    p.add_argument("photo", type=Path, help="the photo (JPEG, PNG, ...)")
+    p.add_argument("annotations", type=Path, help="the annotations JSON (see docs/annotations.md)")
+    p.add_argument("-o", "--outdir", type=Path, required=True, help="where the outputs go")
+    p.add_argument("--px-per-mm", type=float, default=None,
+                   help="resolution of rectified.png (default: the photo's own on the blade, at most 50)")
+    p.add_argument("--blank-file", type=Path, default=None,
+                   help="use this blank JSON instead of looking the annotations' blank up in the database")
+    p.set_defaults(func=cmd_reconstruct)
+
+
+def read_json_file(path: Path, what: str) -> object:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise UserError(f"{what} {str(path)!r} is a directory") from None
+    except OSError as e:
+        raise UserError(f"{what} {str(path)!r}: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{what} {str(path)!r}: not UTF-8 text") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UserError(f"{what} {str(path)!r}: malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+
+
+def read_blank_file(path: Path):
+    """A BlankSpec from a blank JSON file, every problem a UserError naming the field."""
+    from pydantic import ValidationError
+
+    from shared.schemas.blank import BlankSpec
+
+    data = read_json_file(path, "blank file")
+    try:
+        return BlankSpec.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "blank"
+        raise UserError(f"blank file {str(path)!r}: {where}: {err['msg']}") from None
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    # heavy imports here, so other keyprint commands start fast
+    from services.worker.reconstruct.pipeline import ReconstructOptions, reconstruct_to_dir
+    from shared.config import get_settings
+    from shared.schemas.annotations import parse_annotations
+
+    settings = get_settings()
+    if not args.photo.exists():
+        raise UserError(f"photo {str(args.photo)!r}: no such file")
+    annotations = parse_annotations(read_json_file(args.annotations, "annotations"))
+    if args.blank_file is not None:
+        blank = read_blank_file(args.blank_file)
+    else:
+        from shared.blanks import get_blank
+        from shared.db import open_database
+
+        with open_database(settings).session() as s:
+            blank = get_blank(s, annotations.blank)
+    options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
+    report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options)
+    mesh = report["mesh"]
+    for w in report["warnings"]:
+        print(f"keyprint: warning: {w}", file=sys.stderr)
+    print(f"wrote {', '.join(report['outputs'])} to {args.outdir}")
+    print(
+        f"{blank.name} ({blank.cut.value}): {report['curves']['points']} sections at "
+        f"{report['curves']['s']:g} mm, {report['point_cloud']['points']} points, "
+        f"{mesh['triangles']} triangles, {'watertight' if mesh['watertight'] else 'NOT watertight'}, "
+        f"volume {mesh['volume_mm3']:.1f} mm³ (analytic {mesh['analytic_volume_mm3']:.1f}), "
+        f"{report['photo_px_per_mm']:.1f} px/mm on the photo, {report['timings_s']['total']:.2f} s"
+    )
+    return 0
