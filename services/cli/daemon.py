@@ -112,6 +112,7 @@ def cmd_printer_daemon(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr
     )
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request at 2 Hz is noise
     token = read_token(args.token, args.token_file)
     if args.baud <= 0:
         raise UserError(f"--baud must be positive, not {args.baud}")
