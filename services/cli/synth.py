@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--blank", required=True, help="blank name (see `keyprint blanks list`)")
     p.add_argument("--seed", required=True, type=int, help="random seed: the same seed, the same key")
     p.add_argument("--size", default="4000x3000", help="photo size WIDTHxHEIGHT px (default 4000x3000)")
+    p.add_argument("--width", type=int, default=None, help="photo width px (with --height, instead of --size)")
+    p.add_argument("--height", type=int, default=None, help="photo height px (with --width)")
     p.add_argument("--tilt", type=float, default=None, help="camera tilt in degrees (default: random 0-40)")
     p.add_argument("--click-sigma", type=float, default=1.0, help="click noise, px per coordinate (default 1)")
     p.add_argument("--jpeg-quality", type=int, default=None, help="1-100 (default: random 80-95)")
@@ -45,6 +47,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from services.worker.synth.scene import check_size, synthesize
 
     size = parse_size(args.size)
+    if (args.width is None) != (args.height is None):
+        raise UserError("--width and --height go together (or use --size WIDTHxHEIGHT)")
+    if args.width is not None:
+        size = (args.width, args.height)
     try:
         check_size(size)
     except ValueError as e:

@@ -28,7 +28,8 @@ TRACK_MARGIN_MIN_MM = 0.8  # ... but at least this
 TRACK_MIN_GROOVE_FRAC = 0.28  # narrowest groove (vertical), as a fraction of the width
 TRACK_MAX_GROOVE_FRAC = 0.50
 TRACK_KNOT_SPACING_MM = (2.4, 4.2)  # a bend every few mm: a real test of the interpolation
-TRACK_MAX_SLOPE = 1.6  # |dy/dx| between knots; a milled groove does not turn on the spot
+TRACK_MAX_SLOPE = 1.6
+TRACK_MIN_SWING_MM = 0.5  # the least a bend moves the edge, where the blade leaves room  # |dy/dx| between knots; a milled groove does not turn on the spot
 
 
 @dataclass(frozen=True)
@@ -86,10 +87,17 @@ def track_curves(blank: BlankSpec, rng: np.random.Generator) -> dict[str, CutCur
         xs.append(xs[-1] + rng.uniform(*TRACK_KNOT_SPACING_MM))
     xs[-1] = max(xs[-1], length + 0.5)  # the last knot just beyond the tip
     xs = np.array(xs)
+    # The lower edge zig-zags (a wave, like the paper's keys): each knot turns back from the last.
     lower = [rng.uniform(lo_min, lo_max)]
+    direction = 1.0 if rng.random() < 0.5 else -1.0
     for h in np.diff(xs):
-        step = TRACK_MAX_SLOPE * h
-        lower.append(rng.uniform(max(lo_min, lower[-1] - step), min(lo_max, lower[-1] + step)))
+        room = (lo_max - lower[-1]) if direction > 0 else (lower[-1] - lo_min)
+        if room < TRACK_MIN_SWING_MM:
+            direction = -direction
+            room = (lo_max - lower[-1]) if direction > 0 else (lower[-1] - lo_min)
+        swing = rng.uniform(min(TRACK_MIN_SWING_MM, room), max(min(room, TRACK_MAX_SLOPE * h), 1e-9))
+        lower.append(lower[-1] + direction * swing)
+        direction = -direction
     width = [rng.uniform(gmin, gmax)]
     for h in np.diff(xs):
         step = 0.5 * TRACK_MAX_SLOPE * h  # the groove breathes more slowly than it wanders
@@ -172,15 +180,17 @@ def bitting_curve(blank: BlankSpec, bitting: Bitting, code: list[int], *, mirror
         return np.minimum(w, v.min(axis=0)).reshape(x.shape)
 
     fn = (lambda x: w - upper(x)) if mirrored else upper
-    # Candidate kinks: every piece's breakpoints and every crossing of two neighbouring flanks.
+    # Candidate kinks: every piece's breakpoints, where a flank reaches full height or another
+    # cut's root flat, and where two cuts' flanks cross; the slope test below keeps the real ones.
     cand = [centres - half, centres + half]
-    cand.append(centres - half - (w - roots) / slope)
-    cand.append(centres + half + (w - roots) / slope)
-    for k in range(len(centres) - 1):
-        # right flank of k meets left flank of k+1
-        a = roots[k] - slope * (centres[k] + half)
-        b = roots[k + 1] + slope * (centres[k + 1] - half)
-        cand.append(np.array([(b - a) / (2 * slope)]))
+    levels = np.append(roots, w)
+    for k in range(len(centres)):
+        rise = np.maximum(levels - roots[k], 0) / slope
+        cand += [centres[k] - half - rise, centres[k] + half + rise]
+        for j in range(k + 1, len(centres)):
+            a = roots[k] - slope * (centres[k] + half)  # right flank of k: y = a + slope x
+            b = roots[j] + slope * (centres[j] - half)  # left flank of j: y = b - slope x
+            cand.append(np.array([(b - a) / (2 * slope)]))
     cand = np.concatenate(cand)
     cand = cand[(cand > 0) & (cand < blank.length)]
     # keep only true kinks: where the slope to the left differs from the slope to the right
