@@ -29,6 +29,9 @@ class Settings(BaseSettings):
     broker_visibility_timeout_s: float = Field(
         default=120.0, gt=0, description="Redis: an unacked task is redelivered after this long"
     )
+    celery_queue: str = Field(
+        default="keyprint", min_length=1, description="the Celery queue (separates farms on one Redis)"
+    )
     task_soft_time_limit_s: float = Field(default=90.0, gt=0, description="a stage's soft limit")
     task_time_limit_s: float = Field(default=110.0, gt=0, description="a stage's hard limit")
     printer_stale_s: float = Field(

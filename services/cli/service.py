@@ -114,7 +114,7 @@ def cmd_tokens_revoke(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from services.worker.celery_app import QUEUE, make_celery
+    from services.worker.celery_app import make_celery
     from shared.db import open_database
 
     if args.concurrency < 1:
@@ -125,7 +125,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     hostname = args.hostname or f"keyprint-{os.getpid()}@{socket.gethostname()}"
     argv = [
         "worker", "--pool=prefork", f"--concurrency={args.concurrency}", f"--loglevel={args.loglevel}",
-        "-Q", QUEUE, "-n", hostname, "--without-gossip", "--without-mingle", "--without-heartbeat",
+        "-Q", settings.celery_queue, "-n", hostname, "--without-gossip", "--without-mingle", "--without-heartbeat",
     ]
     if not settings.resolved_broker_url.startswith(("redis", "amqp")):
         app.conf.worker_enable_remote_control = False  # no fanout on the embedded transports

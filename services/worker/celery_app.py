@@ -15,7 +15,6 @@ from kombu import Exchange, Queue
 
 from shared.config import Settings
 
-QUEUE = "keyprint"
 TASK_NAMES = {"reconstruct": "keyprint.reconstruct", "slice": "keyprint.slice"}
 
 
@@ -38,12 +37,13 @@ def make_celery(settings: Settings) -> Celery:
     """A Celery app for these settings (the API uses it to send, ``keyprint worker`` to consume)."""
     settings.ensure_dirs()
     app = Celery("keyprint", broker=settings.resolved_broker_url, set_as_current=False)
-    exchange = Exchange(QUEUE, type="direct")
+    queue = settings.celery_queue
+    exchange = Exchange(queue, type="direct")
     app.conf.update(
-        task_queues=(Queue(QUEUE, exchange, routing_key=QUEUE),),
-        task_default_queue=QUEUE,
-        task_default_exchange=QUEUE,
-        task_default_routing_key=QUEUE,
+        task_queues=(Queue(queue, exchange, routing_key=queue),),
+        task_default_queue=queue,
+        task_default_exchange=queue,
+        task_default_routing_key=queue,
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         task_acks_on_failure_or_timeout=True,

@@ -172,7 +172,10 @@ def slice_job(db: Database, settings: Settings, job_id: str) -> Outcome:
     The G-code is written to a temporary file beside its final place and renamed over it, so a
     re-run (redelivery) replaces it atomically and a reader never sees half a file.
     """
-    from services.worker.slicer import slice_to_file
+    try:
+        from services.worker.slicer import slice_to_file
+    except ImportError:  # the package's export may lag its module
+        from services.worker.slicer.files import slice_to_file
     from shared.errors import UserError
     from shared.printer_profiles import default_profile
 
