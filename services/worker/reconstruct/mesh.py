@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import manifold3d as mf
 import numpy as np
 import shapely
-import trimesh
 from shapely.geometry import Polygon
 
 from services.worker.reconstruct.curves import RefinedCurves
@@ -37,7 +36,10 @@ class KeyMesh:
     vertices: np.ndarray  # (n, 3) float64 mm
     faces: np.ndarray  # (m, 3) int
 
-    def trimesh(self) -> trimesh.Trimesh:
+    def trimesh(self):
+        """As a ``trimesh.Trimesh`` (imported here: trimesh takes a second to import)."""
+        import trimesh
+
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
@@ -184,12 +186,24 @@ def analytic_volume(blank: BlankSpec, x: np.ndarray, upper: np.ndarray | None,
 
 
 def mesh_summary(mesh: KeyMesh) -> dict:
-    """watertight, volume (mm³), bounds (mm), triangle count: what the report states."""
-    tm = mesh.trimesh()
+    """watertight, winding, volume (mm³), bounds (mm), triangle count: what the report states.
+
+    Watertight as trimesh defines it (every edge shared by exactly two faces); the winding is
+    consistent when no directed edge occurs twice; the volume is the divergence theorem's sum of
+    signed tetrahedra, positive for outward normals.
+    """
+    v, f = mesh.vertices, mesh.faces
+    directed = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    n = np.int64(len(v))
+    directed_keys = directed[:, 0] * n + directed[:, 1]
+    undirected_keys = directed.min(axis=1) * n + directed.max(axis=1)
+    _, counts = np.unique(undirected_keys, return_counts=True)
+    tri = v[f]
+    volume = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
     return {
-        "watertight": bool(tm.is_watertight),
-        "winding_consistent": bool(tm.is_winding_consistent),
-        "volume_mm3": float(tm.volume),
-        "bounds": np.round(tm.bounds, 6).tolist(),
-        "triangles": int(len(mesh.faces)),
+        "watertight": bool(len(f) > 0 and np.all(counts == 2)),
+        "winding_consistent": bool(len(np.unique(directed_keys)) == len(directed_keys)),
+        "volume_mm3": volume,
+        "bounds": np.round(np.stack([v.min(axis=0), v.max(axis=0)]), 6).tolist(),
+        "triangles": int(len(f)),
     }

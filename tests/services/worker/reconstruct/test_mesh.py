@@ -117,3 +117,19 @@ def test_stl_is_binary_mm_and_the_same_solid(tmp_path, blanks):
     back = trimesh.load(tmp_path / "k.stl")
     assert back.is_watertight
     np.testing.assert_allclose(back.volume, mesh.trimesh().volume, rtol=1e-5)
+
+
+def test_summary_agrees_with_trimesh_and_notices_a_hole(blanks):
+    from services.worker.reconstruct.mesh import KeyMesh
+
+    b = blanks["TRK-B"]
+    mesh = key_mesh(b, wavy(b))
+    info, tm = mesh_summary(mesh), mesh.trimesh()
+    assert info["watertight"] == tm.is_watertight is True
+    np.testing.assert_allclose(info["volume_mm3"], tm.volume, rtol=1e-12)
+    np.testing.assert_allclose(info["bounds"], tm.bounds, atol=1e-6)
+    holed = KeyMesh(mesh.vertices, mesh.faces[1:])
+    assert mesh_summary(holed)["watertight"] is False
+    flipped = mesh.faces.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert mesh_summary(KeyMesh(mesh.vertices, flipped))["winding_consistent"] is False
