@@ -1,12 +1,12 @@
 """Check a G-code file against the part it claims to print, for any slicer's output.
 
-The part is laid down as our slicer lays it (largest planar face on the bed), and its place on
-the bed is found by matching the G-code's extrusion bounds to it (trying quarter turns), so the
-check needs no hint from the slicer. Then, per layer: every extruded path lies inside the mesh's
+The part is laid down as our slicer lays it (largest planar face on the bed), turned by the
+quarter turn that matches the paths' extent, and moved by the median over layers of the offset
+between each layer's path bounds and section bounds, so the check needs no hint from the slicer. Then, per layer: every extruded path lies inside the mesh's
 section at mid-layer (tolerance half a line width + 0.05 mm), and at 100% infill the beads cover
 ≥ 97% of the section. Over the file: no move leaves the build volume, the nozzle and the bed are
-waited to temperature before the first extrusion, and the extruded volume is within 5% of the
-mesh volume. Skirt, brim and purge lines (before the first layer marker) are not part of the part.
+waited to temperature before the first extrusion, and (at 100% infill) the extruded volume is within
+5% of the mesh volume. Skirt, brim and purge lines (before the first layer marker) are not part of the part.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import shapely
+import shapely.affinity
 import trimesh
 
 from services.worker.slicer.gcode_parse import ParsedGcode, parse_gcode
@@ -73,28 +74,35 @@ def _part_moves(parsed: ParsedGcode) -> np.ndarray:
     return extruding & ~not_part
 
 
-def _placement(
-    oriented: trimesh.Trimesh, seg_mid: np.ndarray
-) -> tuple[np.ndarray, list[str]]:
-    """(4, 4) transform of the oriented mesh onto the G-code's part, from the bounds of its paths."""
-    lo, hi = seg_mid.min(axis=0), seg_mid.max(axis=0)
-    g_c, g_size = (lo + hi) / 2, hi - lo
-    notes = []
-    best, best_err = None, np.inf
+def _quarter_turn(oriented: trimesh.Trimesh, xy: np.ndarray) -> tuple[trimesh.Trimesh, list[str]]:
+    """The oriented mesh turned by the quarter turn whose footprint best matches the paths' extent."""
+    g_size = xy.max(axis=0) - xy.min(axis=0)
+    best, best_err = oriented, np.inf
     for quarter in range(4):
         a = quarter * np.pi / 2
         r = np.eye(4)
         r[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
         b = trimesh.transform_points(oriented.vertices, r)
-        m_lo, m_hi = b[:, :2].min(axis=0), b[:, :2].max(axis=0)
-        err = float(np.abs((m_hi - m_lo) - g_size).sum())
+        err = float(np.abs(np.ptp(b[:, :2], axis=0) - g_size).sum())
         if err < best_err - 1e-6:
-            t = np.eye(4)
-            t[:2, 3] = g_c - (m_lo + m_hi) / 2
-            best, best_err = t @ r, err
-    if best_err > 2.0:
-        notes.append(f"the paths' extent differs from the part's by {best_err:.2f} mm")
+            best, best_err = oriented.copy(), err
+            best.apply_transform(r)
+    notes = [f"the paths' extent differs from the part's by {best_err:.2f} mm"] if best_err > 2.0 else []
     return best, notes
+
+
+def _layer_offset(secs: list, a: np.ndarray, b: np.ndarray, z_round: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    """(2,) the part's shift onto the bed: the median over layers of (path bounds centre − section
+    bounds centre), so a few damaged layers cannot move the part under the others."""
+    offs = []
+    for z, sec in zip(zs, secs, strict=True):
+        if sec.is_empty:
+            continue
+        sel = z_round == z
+        pts = np.vstack([a[sel], b[sel]])
+        x0, y0, x1, y1 = sec.bounds
+        offs.append((pts.min(axis=0) + pts.max(axis=0)) / 2 - [(x0 + x1) / 2, (y0 + y1) / 2])
+    return np.median(np.array(offs), axis=0) if offs else np.zeros(2)
 
 
 def check_gcode(
@@ -133,17 +141,17 @@ def check_gcode(
     length = np.linalg.norm(b[:, :2] - a[:, :2], axis=1)
     vol = de * profile.filament_area_mm2  # mm³ per move
 
-    oriented = orient_mesh(mesh)
-    transform, notes = _placement(oriented, np.vstack([a[:, :2], b[:, :2]]))
-    placed = oriented.copy()
-    placed.apply_transform(transform)
+    oriented, notes = _quarter_turn(orient_mesh(mesh), np.vstack([a[:, :2], b[:, :2]]))
     failures += notes
 
-    # layers by the z they print at
+    # layers by the z they print at; sections at mid-layer, then moved to where the paths are
     z_round = np.round(b[:, 2], 3)
     zs = np.unique(z_round)
     heights = np.diff(np.concatenate([[0.0], zs]))
-    secs = sections(placed, zs - heights / 2)
+    secs = sections(oriented, zs - heights / 2)
+    dx, dy = _layer_offset(secs, a[:, :2], b[:, :2], z_round, zs)
+    secs = [shapely.affinity.translate(sec, dx, dy) for sec in secs]
+    stats["placement_x_mm"], stats["placement_y_mm"] = float(dx), float(dy)
     tol = profile.line_width_mm / 2 + INSIDE_EXTRA_MM
     layers: list[LayerCheck] = []
     for li, (z, h, sec) in enumerate(zip(zs, heights, secs, strict=True)):
@@ -171,7 +179,7 @@ def check_gcode(
     extruded = float(vol.sum())
     mesh_vol = float(mesh.volume)
     err = extruded / mesh_vol - 1.0
-    if abs(err) > VOLUME_TOL:
+    if infill_density >= 0.999 and abs(err) > VOLUME_TOL:
         failures.append(
             f"extruded volume {extruded:.1f} mm3 is {err:+.1%} off the mesh volume {mesh_vol:.1f} mm3 "
             f"(allowed ±{VOLUME_TOL:.0%})"

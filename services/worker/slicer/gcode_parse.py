@@ -108,7 +108,7 @@ def parse_gcode(
 
     for no, raw in enumerate(text.splitlines(), start=1):
         code, _, comment = raw.partition(";")
-        code = code.strip()
+        code = code.partition("*")[0].strip()  # a host log's checksum
         if comment:
             c = comment.strip()
             if c.startswith("LAYER:"):
