@@ -64,7 +64,6 @@ def test_degenerate_corners_give_no_homography(page):
 
 def test_rectified_warp_matches_opencv(page):
     """warpBlade (working copy at half size) against cv2.warpPerspective on the full photo."""
-    rng = np.random.default_rng(3)
     h, w = 600, 800
     yy, xx = np.mgrid[0:h, 0:w]
     img = np.stack([(xx * 0.3) % 255, (yy * 0.4) % 255, ((xx + yy) * 0.2) % 255], -1)

@@ -4,7 +4,7 @@
 import { identify, session, signOut, atLeast } from "./auth.js";
 import { getToken } from "./api.js";
 import { h, clear } from "./dom.js";
-import { onStreamState, startLive, stopLive } from "./store.js";
+import { onStreamState, startLive, stopLive, streamStatus } from "./store.js";
 
 const ROUTES = [
   { re: /^\/$/, page: () => import("./farm.js"), title: "Farm", nav: "/" },
@@ -30,7 +30,7 @@ function renderTopbar() {
   const here = location.pathname;
   const link = (href, label, cond = true) =>
     cond ? h("a", { href, class: "nav-link", "aria-current": (href === "/" ? here === "/" || here.startsWith("/jobs/") : here === href) ? "page" : null }, label) : null;
-  const dot = h("span", { class: "live-dot", id: "live-dot", title: "Live updates", "aria-label": "Live updates: connecting", role: "img" });
+  const dot = h("span", { class: "live-dot", id: "live-dot", title: "Live updates", "aria-label": `Live updates: ${streamStatus()}`, role: "img", dataset: { state: streamStatus() } });
   bar.append(
     h("a", { href: "/", class: "brand", "aria-label": "Keyprint home" },
       h("span", { class: "brand-mark", "aria-hidden": "true" }, "⚿"), "Keyprint"),

@@ -3,7 +3,7 @@
 // audit trail and downloads. Updates live from the job's events.
 
 import { api, download, fetchArrayBuffer, fetchText, imageUrl } from "./api.js";
-import { canOnJob } from "./auth.js";
+import { canOnJob, canSubmit } from "./auth.js";
 import { approveJob, cancelJob, retryJob } from "./actions.js";
 import { referenceImage } from "./blankview.js";
 import { clear, h } from "./dom.js";
@@ -79,6 +79,7 @@ export async function render(main, [id]) {
     if (job.status === "ready" && canOnJob("approve", job)) actions.append(h("button", { type: "button", class: "btn btn-primary", onclick: () => approveJob(job) }, "Approve…"));
     if (!TERMINAL.has(job.status) && canOnJob("cancel", job)) actions.append(h("button", { type: "button", class: "btn", onclick: () => cancelJob(job) }, "Cancel job"));
     if (["failed", "cancelled", "interrupted"].includes(job.status) && canOnJob("retry", job)) actions.append(h("button", { type: "button", class: "btn", onclick: () => retryJob(job) }, "Retry"));
+    if (canSubmit() && (job.status === "failed" || (job.metrics?.confidence ?? 1) < 0.5)) actions.append(h("a", { class: "btn", href: `/new?from=${job.id}` }, "Mark again…"));
     clear(head).append(
       h("div", {},
         h("h1", {}, "Job ", h("span", { class: "mono" }, shortId(job.id)), " ", h("span", { class: `badge job-${job.status}`, id: "job-status" }, stateLabel(job.status))),

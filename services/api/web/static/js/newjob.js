@@ -1,7 +1,7 @@
 // New job: upload a photo, pick the blank, click the corners and curve points, watch the
 // rectified blade and the curves (mm) update, submit.
 
-import { api, fetchBlob, fetchText } from "./api.js";
+import { api, fetchBlob } from "./api.js";
 import { Annotator, CORNER_HINT, CORNERS } from "./annotator.js";
 import { dimensions, referenceImage, schematic } from "./blankview.js";
 import { clear, h, toast } from "./dom.js";
@@ -56,7 +56,7 @@ export async function render(main, _params, query) {
           h("label", { for: "blank-select", class: "sr-only" }, "Blank"), blankSelect, blankInfo),
         h("section", { class: "card", "aria-labelledby": "step-check" },
           h("h2", { id: "step-check", class: "step" }, h("span", { class: "step-n" }, "3"), "Rectified blade"),
-          rect, rectNote, checklist, submitErr, submit))));
+          h("div", { class: "rect-wrap" }, rect), rectNote, checklist, submitErr, submit))));
   main.append(form);
 
   const ann = new Annotator(stage, { onChange: () => update() });
@@ -111,7 +111,7 @@ export async function render(main, _params, query) {
     }
     rectNote.hidden = true;
     const L = blank.length, W = blank.width;
-    const cssW = Math.min(rect.parentElement.clientWidth - 2, 640);
+    const cssW = Math.max(200, Math.min(rect.parentElement.clientWidth, 640));
     const sc = cssW / (L + 2 * MARGIN_MM); // canvas px per mm
     const outW = Math.round((L + 2 * MARGIN_MM) * sc), outH = Math.round((W + 2 * MARGIN_MM) * sc);
     const dpr = window.devicePixelRatio || 1;
@@ -257,10 +257,14 @@ export async function render(main, _params, query) {
   update();
   if (from) {
     try {
-      const [photo, suggestion] = await Promise.all([
+      // The job's marks, or the automatic suggestions waiting for a person's confirmation, when
+      // the API carries them on the job (issue 7); otherwise only the photo is reused.
+      const [photo, src] = await Promise.all([
         fetchBlob(`/api/jobs/${encodeURIComponent(from)}/artifacts/photo`),
-        fetchText(`/api/jobs/${encodeURIComponent(from)}/annotations`).then(JSON.parse).catch(() => null),
+        api(`/api/jobs/${encodeURIComponent(from)}`),
       ]);
+      const suggestion = src.suggested_annotations || src.annotations || null;
+      if (!suggestion && src.blank && blanks.some((b) => b.name === src.blank)) { blankSelect.value = src.blank; chooseBlank(src.blank); }
       await usePhoto(photo, `job-${from.slice(0, 8)}.jpg`);
       if (suggestion) {
         if (suggestion.blank && blanks.some((b) => b.name === suggestion.blank)) { blankSelect.value = suggestion.blank; chooseBlank(suggestion.blank); }

@@ -19,6 +19,10 @@ export function on(fn) {
   return () => listeners.delete(fn);
 }
 
+export function streamStatus() {
+  return streamState;
+}
+
 export function onStreamState(fn) {
   stateListeners.add(fn);
   fn(streamState);
