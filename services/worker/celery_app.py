@@ -21,7 +21,16 @@ TASK_NAMES = {"reconstruct": "keyprint.reconstruct", "slice": "keyprint.slice"}
 def broker_transport_options(settings: Settings) -> dict:
     url = settings.resolved_broker_url
     if url.startswith("redis"):
-        return {"visibility_timeout": settings.broker_visibility_timeout_s}
+        vt = settings.broker_visibility_timeout_s
+        # kombu scans for overdue unacked messages every interval x throttle seconds (100 s by
+        # default, whatever the visibility timeout): scan a few times per timeout instead
+        return {
+            "visibility_timeout": vt,
+            "unacked_restore_interval": max(1, round(vt / 4)),
+            "unacked_restore_throttle": 1,
+            "socket_timeout": 30,
+            "socket_connect_timeout": 5,
+        }
     if url.startswith("sqla+sqlite"):
         # kombu hands these to create_engine: wait for SQLite's write lock instead of failing
         return {"connect_args": {"timeout": 30, "check_same_thread": False}}

@@ -1,0 +1,150 @@
+"""A real Celery worker process on real Redis: the chain runs, and a kill -9 mid-task is redelivered.
+
+Each test gets its own Celery queue on the shared Redis, so parallel runs (and other suites)
+never consume each other's tasks. Jobs are submitted through the API (TestClient) with the Redis
+broker, exactly as in production; the worker is ``keyprint worker`` in its own process group.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from shared.config import Settings
+from tests.services.api.conftest import make_api
+
+REPO = __import__("pathlib").Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture
+def redis_settings(data_dir, redis_url, pg_url) -> Settings:
+    return Settings(
+        data_dir=data_dir,
+        database_url=pg_url,
+        broker_url=f"{redis_url}/0",
+        celery_queue=f"keyprint-test-{uuid.uuid4().hex[:10]}",
+        broker_visibility_timeout_s=4.0,
+    )
+
+
+def worker_env(settings: Settings) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("KEYPRINT_")}
+    env.update(
+        KEYPRINT_DATA_DIR=str(settings.data_dir),
+        KEYPRINT_DATABASE_URL=settings.database_url,
+        KEYPRINT_BROKER_URL=settings.broker_url,
+        KEYPRINT_CELERY_QUEUE=settings.celery_queue,
+        KEYPRINT_BROKER_VISIBILITY_TIMEOUT_S=str(settings.broker_visibility_timeout_s),
+        PYTHONUNBUFFERED="1",
+    )
+    return env
+
+
+class Worker:
+    def __init__(self, settings: Settings, log):  # noqa: ANN001
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", "worker", "--loglevel", "INFO"],
+            env=worker_env(settings), cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    def kill9(self) -> None:
+        os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill9()
+
+
+@pytest.fixture
+def workers(tmp_path):
+    started: list[Worker] = []
+    log = open(tmp_path / "worker.log", "w")  # noqa: SIM115
+
+    def start(settings: Settings) -> Worker:
+        w = Worker(settings, log)
+        started.append(w)
+        return w
+
+    yield start
+    for w in started:
+        w.stop()
+    log.close()
+
+
+def wait_for(api, job_id, statuses, timeout):  # noqa: ANN001
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        j = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
+        if not seen or seen[-1] != j["status"]:
+            seen.append(j["status"])
+        if j["status"] in statuses:
+            return j, seen
+        time.sleep(0.02)
+    raise AssertionError(f"job {job_id} never reached {statuses}; went {seen}")
+
+
+@pytest.fixture(scope="module")
+def big_synthetic():
+    """A 2400 x 1800 photo, so reconstruction lasts long enough to kill the worker inside it."""
+    from services.worker.synth.scene import synthesize
+    from shared.schemas.blank import BlankSpec
+    from tests.services.api.conftest import SEED
+
+    blank = next(BlankSpec.model_validate(b) for b in json.loads(SEED.read_text()) if b["name"] == "TRK-A")
+    return synthesize(blank, seed=5, size=(2400, 1800))
+
+
+def submit(api, syn) -> str:  # noqa: ANN001
+    r = api.client.post("/api/jobs", headers=api.h("alice"),
+                        files={"photo": ("k.jpg", syn.jpeg, "image/jpeg")},
+                        data={"annotations": json.dumps(syn.annotations)})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+@pytest.mark.slow
+@pytest.mark.redis
+def test_a_worker_on_redis_reconstructs_and_slices_a_submitted_job(redis_settings, workers, big_synthetic):
+    api = make_api(redis_settings)
+    workers(redis_settings)
+    job_id = submit(api, big_synthetic)
+    job, seen = wait_for(api, job_id, {"ready", "failed"}, timeout=90)
+    assert job["status"] == "ready", job["error"]
+    assert seen[-1] == "ready" and "failed" not in seen
+    assert {"key.stl", "key.gcode", "report.json"} <= set(job["artifacts"])
+    assert job["metrics"]["layers"] > 0 and job["metrics"]["print_time_s"] > 0
+    gcode = api.client.get(f"/api/jobs/{job_id}/artifacts/key.gcode", headers=api.h("printer"))
+    assert gcode.status_code == 200 and b"G1 " in gcode.content
+
+
+@pytest.mark.slow
+@pytest.mark.redis
+def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settings, workers, big_synthetic):
+    api = make_api(redis_settings)
+    first = workers(redis_settings)
+    job_id = submit(api, big_synthetic)
+    wait_for(api, job_id, {"reconstructing"}, timeout=60)
+    first.kill9()  # the whole process group: the main process and its pool child
+    j = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
+    assert j["status"] == "reconstructing", "the kill must land inside the reconstruction"
+    workers(redis_settings)
+    job, _ = wait_for(api, job_id, {"ready", "failed"}, timeout=90)
+    assert job["status"] == "ready", job["error"]
+    assert job["attempts"] == 1  # the redelivered run restarted the stage, it was not a new attempt
+    actions = [a["action"] for a in api.client.get(f"/api/jobs/{job_id}/audit", headers=api.h("olga")).json()]
+    assert "restart:reconstructing" in actions
+    assert actions.count("status:submitted->reconstructing") == 1
