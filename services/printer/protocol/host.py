@@ -18,9 +18,9 @@ and ``ok``; every line (or fragment of a line) still on the wire behind the bad 
 same three lines again. So the ``ok`` right after a Resend belongs to a rejected transmission,
 never to a command, and is not counted (unless this firmware has shown it sends no such ok:
 then a missing one is simulated instead). On ``Resend: m`` every transmission from m on is
-void; the host waits until the line has been quiet for ``resend_quiet_s`` (the junk has
-drained: a copy sent earlier would be flushed with it, which is how resend storms start),
-sends m alone, and reopens the window once m is acknowledged. Only Resends that answer the
+void; the host waits until each of them has brought its Resend or the line has been quiet for
+``resend_quiet_s`` (a copy sent into that junk would be flushed with it, which is how resend
+storms start), sends m alone, and reopens the window once m is acknowledged. Only Resends that answer the
 host's own copy count towards ``max_resends_per_line``.
 
 Timeouts. No reply for ``reply_timeout_s`` (``long_timeout_s`` while M109, G28, M400… is out;
@@ -116,6 +116,7 @@ class HostProtocol:
         self._priority: deque[Command] = deque()
         self._recover: int | None = None  # line m while recovering from a Resend
         self._recover_sent = False  # our copy of m is on the wire
+        self._junk = 0  # transmissions behind the bad line that may still bring a Resend
         self._after_resend = False  # the previous line received was a Resend
         self._resend_sends_ok = self.config.resend_sends_ok
         self._resend_counts: dict[int, int] = {}
@@ -212,7 +213,7 @@ class HostProtocol:
         if self.phase is not Phase.ready:
             return None
         if self._recover is not None:
-            if self._recover_sent or now < self._last_rx + self.config.resend_quiet_s:
+            if self._recover_sent or (self._junk > 0 and now < self._last_rx + self.config.resend_quiet_s):
                 return None
             m = self._recover
             self._recover_sent = True
@@ -354,12 +355,13 @@ class HostProtocol:
                 f"{min(self._history, default=0)}..{self._next_line - 1}"))
             return
         # Every transmission from m on is void: rejected (its ok follows the Resend) or flushed.
-        later = any(n >= m for n in self._outstanding)
+        later = sum(1 for n in self._outstanding if n >= m)
         self._outstanding = deque(n for n in self._outstanding if n < m)
         if not later and self._recover is not None and m > self._recover and self._recover_sent and self._outstanding:
             self._outstanding.pop()  # Marlin already had our copy of the old m: a duplicate, rejected
         if self._recover == m and not self._recover_sent:
-            return  # junk that was on the wire behind the bad line: keep waiting for quiet
+            self._junk -= 1  # a line that was on the wire behind the bad one
+            return
         count = self._resend_counts.get(m, 0) + 1
         self._resend_counts[m] = count
         if count > self.config.max_resends_per_line:
@@ -370,6 +372,7 @@ class HostProtocol:
             return
         events.append(ResendRequested(m, count))
         self._recover, self._recover_sent = m, False
+        self._junk = max(0, later - 1)  # all but the rejected one; none: resend at once
         self._send_from = None
 
     def _on_start(self, r: Reply, events: list[Event], now: float) -> None:
@@ -426,7 +429,7 @@ class HostProtocol:
         if self.phase is not Phase.ready:
             return None
         deadlines = []
-        if self._recover is not None and not self._recover_sent:
+        if self._recover is not None and not self._recover_sent and self._junk > 0:
             deadlines.append(self._last_rx + c.resend_quiet_s)
         if self._outstanding:
             deadlines.append(self._last_rx + self._timeout())
