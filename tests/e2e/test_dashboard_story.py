@@ -27,7 +27,7 @@ from tests.services.api.web.browser import ConsoleLog, canvas_ink, launch, scree
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 BLANK = "TRK-A"
-SIM_TIME_SCALE = "40"  # simulated motion 40× real time: a key prints in seconds, slowly enough to watch
+SIM_TIME_SCALE = "60"  # simulated motion 60× real time: a key prints in seconds, slowly enough to watch
 MIN_GAP_PX = 14  # screen px between clicks, more than the annotator's hit radius (9 px)
 VIEWPORT = {"width": 1440, "height": 900}
 

@@ -168,7 +168,7 @@ export async function render(main) {
 
   function renderPrinters() {
     if (!printers.size) {
-      clear(grid).append(h("p", { class: "empty-note" }, "No printer has registered yet. Start a daemon: ", h("code", {}, "keyprint printer-daemon --name D300-1 --port /dev/ttyUSB0")));
+      clear(grid).append(h("p", { class: "empty-note" }, "No printer has registered yet. Start a daemon: ", h("code", {}, "keyprint printer-daemon --api URL --printer D300-1 --port /dev/ttyUSB0")));
       return;
     }
     grid.querySelector(".empty-note")?.remove();
@@ -188,7 +188,9 @@ export async function render(main) {
     const all = [...jobs.values()].sort((a, b) => new Date(b.created_at) - new Date(a.created_at));
     for (const g of JOB_GROUPS) {
       if (g.key === "done" && !showAll) continue;
-      const list = all.filter((j) => g.states.includes(j.status));
+      if (g.key === "attention" && showAll) continue;
+      const dayAgo = Date.now() - 86_400_000;
+      const list = all.filter((j) => g.states.includes(j.status) && (!g.recent || new Date(j.updated_at).getTime() > dayAgo));
       const id = `group-${g.key}`;
       const body = list.length
         ? h("table", { class: "jobs", "aria-labelledby": id },

@@ -47,6 +47,7 @@ export const JOB_GROUPS = [
   { key: "queued", title: "Queued", states: ["queued"] },
   { key: "printing", title: "Printing", states: ["printing", "paused"] },
   { key: "processing", title: "Processing", states: ["submitted", "reconstructing", "slicing"] },
+  { key: "attention", title: "Needs attention (last 24 h)", states: ["failed", "interrupted"], recent: true },
   { key: "done", title: "Finished", states: ["completed", "failed", "cancelled", "interrupted"] },
 ];
 

@@ -58,7 +58,7 @@ export async function render(main, [id]) {
     head, timeline, errorBox, progressBox,
     h("div", { class: "job-grid" },
       h("section", { class: "card", "aria-labelledby": "h-photo" }, h("h2", { id: "h-photo" }, "Photo and marks"), photoBox),
-      h("section", { class: "card", "aria-labelledby": "h-rect" }, h("h2", { id: "h-rect" }, "Rectified blade and reference"),
+      h("section", { class: "card wide", "aria-labelledby": "h-rect" }, h("h2", { id: "h-rect" }, "Rectified blade and reference"),
         h("div", { class: "pair" }, h("figure", {}, rectBox, h("figcaption", {}, "Rectified from the photo")), h("figure", {}, refBox, h("figcaption", {}, `Blank ${job.blank}`)))),
       h("section", { class: "card", "aria-labelledby": "h-3d" }, h("h2", { id: "h-3d" }, "3D model"), stlBox),
       h("section", { class: "card", "aria-labelledby": "h-gcode" }, h("h2", { id: "h-gcode" }, "G-code"), gcodeBox),
@@ -119,7 +119,7 @@ export async function render(main, [id]) {
   function renderFigures() {
     const m = job.metrics || {};
     const r = report || {};
-    clear(figures).append(
+    clear(figures).append(...[
       figure("Scale", m.px_per_mm ? num(m.px_per_mm, 1, "px/mm") : "—", "px_per_mm"),
       figure("Volume", m.volume_mm3 ? num(m.volume_mm3, 1, "mm³") : "—", "volume"),
       figure("Print time (estimate)", m.print_time_s ? duration(m.print_time_s) : "—", "print_time"),
@@ -128,7 +128,7 @@ export async function render(main, [id]) {
       figure("Actual print time", m.actual_print_s ? duration(m.actual_print_s) : "—", "actual_print"),
       m.confidence !== null && m.confidence !== undefined ? figure("Lowest confidence", `${(m.confidence * 100).toFixed(0)} %`, "confidence") : null,
       r.bitting?.code ? figure("Decoded bitting", String(r.bitting.code), "bitting") : null,
-    );
+    ].filter(Boolean));
   }
 
   function renderDownloads() {

@@ -13,6 +13,7 @@ export function render(main, _params, query) {
   });
   const form = h("form", { class: "card signin", "aria-labelledby": "signin-title" },
     h("h1", { id: "signin-title" }, "Sign in to Keyprint"),
+    h("input", { type: "text", name: "username", autocomplete: "username", value: "keyprint-token", hidden: true, "aria-hidden": "true", tabindex: "-1" }),
     h("label", { for: "token" }, "API token"),
     input,
     h("p", { class: "help", id: "token-help" },
