@@ -49,12 +49,37 @@ def _cross_section(poly: Polygon) -> mf.CrossSection:
     return mf.CrossSection(rings, mf.FillRule.EvenOdd)
 
 
+COLLINEAR_TOL_MM = 1e-9
+
+
+def polyline_corners(x: np.ndarray, y: np.ndarray, tol: float = COLLINEAR_TOL_MM) -> np.ndarray:
+    """Mask (n,) of the vertices of the polyline (x, y) that are not on the line through their
+    neighbours (within tol mm): the ends and the bends.
+
+    Refined clicks are piecewise linear between the clicked x, so most of the 0.02 mm grid lies on
+    straight runs; dropping those vertices leaves the same polyline (every section still lies on
+    the mesh) with a few dozen vertices instead of thousands, which makes the CSG ~10x faster.
+    """
+    keep = np.ones(len(x), bool)
+    if len(x) > 2:
+        ax, ay = x[2:] - x[:-2], y[2:] - y[:-2]
+        bx, by = x[1:-1] - x[:-2], y[1:-1] - y[:-2]
+        dist = np.abs(ax * by - ay * bx) / np.hypot(ax, ay)
+        keep[1:-1] = dist > tol
+    return keep
+
+
+def _curve(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    keep = polyline_corners(x, y)
+    return np.column_stack([x[keep], y[keep]])
+
+
 def _band(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, x_start: float) -> mf.CrossSection:
     """The (x, y) region between two curves on grid x, held constant past the tip by _FAR."""
     xl = np.concatenate([[x_start], x, [x[-1] + _FAR]])
     lo = np.concatenate([[lower[0]], lower, [lower[-1]]])
     up = np.concatenate([[upper[0]], upper, [upper[-1]]])
-    ring = np.concatenate([np.column_stack([xl, lo]), np.column_stack([xl[::-1], up[::-1]])])
+    ring = np.concatenate([_curve(xl, lo), _curve(xl, up)[::-1]])
     return mf.CrossSection([ring], mf.FillRule.Positive)
 
 

@@ -133,3 +133,26 @@ def test_summary_agrees_with_trimesh_and_notices_a_hole(blanks):
     flipped = mesh.faces.copy()
     flipped[0] = flipped[0, ::-1]
     assert mesh_summary(KeyMesh(mesh.vertices, flipped))["winding_consistent"] is False
+
+
+def test_straight_runs_between_clicks_collapse_but_every_section_stays_on_the_mesh(blanks):
+    from services.worker.reconstruct.curves import refine
+    from services.worker.reconstruct.mesh import polyline_corners
+
+    b = blanks["TRK-B"].model_copy(update={"length": 6.0, "division": 4.0})
+    x = refined_grid(b.length)
+    clicks = np.array([0.0, 1.3, 2.2, 3.1, 4.6, 6.0])
+    lo = refine(clicks, np.array([1.0, 2.5, 1.5, 2.0, 1.2, 1.8]), x)
+    up = refine(clicks, np.array([6.0, 7.5, 6.5, 9.0, 6.2, 7.0]), x)
+    up = np.clip(up, 0, b.width)
+    keep = polyline_corners(x, lo)
+    np.testing.assert_allclose(x[keep], clicks, atol=1e-12)  # only the clicked bends remain
+    c = RefinedCurves(0.02, x, up, lo)
+    mesh = key_mesh(b, c)
+    info = mesh_summary(mesh)
+    assert info["watertight"] and info["triangles"] < 600
+    np.testing.assert_allclose(info["volume_mm3"], analytic_volume(b, x, up, lo), rtol=1e-9)
+    pts = point_cloud(b, c, spacing=0.1, handle_pitch=1.0).astype(float)
+    sample = pts[np.random.default_rng(1).choice(len(pts), 4000, replace=False)]
+    _, dist, _ = trimesh.proximity.closest_point(mesh.trimesh(), sample)
+    assert dist.max() < 0.01
