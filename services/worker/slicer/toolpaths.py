@@ -12,7 +12,7 @@ is chosen so the gap's area is filled exactly.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import shapely
@@ -24,7 +24,7 @@ MIN_PATH_MM = 0.05
 RESOLUTION_MM = 0.0125  # paths are simplified to this (PrusaSlicer's gcode_resolution)
 
 
-class Kind(str, Enum):
+class Kind(StrEnum):
     """Feature types, spelled as PrusaSlicer's ``;TYPE:`` comments so viewers colour them."""
 
     external_perimeter = "External perimeter"

@@ -9,7 +9,13 @@ import trimesh
 from shapely.geometry import MultiPolygon, Polygon, box
 
 from services.worker.slicer.layers import plan_layers, sections
-from services.worker.slicer.toolpaths import FillSettings, Kind, plan_island, plan_layer, scan_segments
+from services.worker.slicer.toolpaths import (
+    FillSettings,
+    Kind,
+    plan_island,
+    plan_layer,
+    scan_segments,
+)
 
 W = 0.45
 

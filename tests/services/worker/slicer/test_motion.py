@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from services.worker.slicer.gcode_parse import parse_gcode
-from services.worker.slicer.motion import estimate_time, format_duration, parse_duration, trapezoid_time
+from services.worker.slicer.motion import (
+    estimate_time,
+    format_duration,
+    parse_duration,
+    trapezoid_time,
+)
 
 
 @pytest.fixture
