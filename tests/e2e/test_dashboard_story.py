@@ -204,6 +204,7 @@ def test_dashboard_story(server, photo, browser):
     op.click("dialog .btn-primary")
 
     temps, percents = [], []
+    paused_once = False
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         state = op.get_attribute(card, "data-state")
@@ -213,8 +214,20 @@ def test_dashboard_story(server, photo, browser):
             temps.append(t)
         if pct and (not percents or percents[-1] != pct):
             percents.append(pct)
-        if len(percents) == 3:
+        if len(percents) == 3 and not paused_once:
+            paused_once = True
             screenshot(op, "08-farm-printing")
+            # emergency stop asks first; cancelling the question changes nothing
+            op.click(f"{card} [data-command='emergency-stop']")
+            assert "M112" in text_of(op, "dialog.dialog")
+            op.click("dialog.dialog button:has-text('Cancel')")
+            assert op.locator("dialog.dialog").count() == 0
+            # pause and resume from the card; the card follows the daemon's reports
+            op.click(f"{card} [data-command='pause']")
+            op.wait_for_selector(f"{card}[data-state='paused']", timeout=30_000)
+            assert op.locator(f"{card} [data-command='resume']").is_enabled()
+            op.click(f"{card} [data-command='resume']")
+            op.wait_for_selector(f"{card}[data-state='printing']", timeout=30_000)
         if state == "operational" and percents:
             break
         op.wait_for_timeout(200)
@@ -232,7 +245,8 @@ def test_dashboard_story(server, photo, browser):
     assert canvas_ink(op, "#stl-view canvas") > 0.03
     assert canvas_ink(op, "#gcode-canvas") > 0.01
     assert text_of(op, "[data-figure='actual_print']") != "—"
-    assert "approve" in text_of(op, ".audit").lower()
+    audit = text_of(op, ".audit").lower()
+    assert "approve" in audit and "pause" in audit, audit
     screenshot(op, "09-job-completed-operator")
     op.click("a.nav-link[href='/blanks']")
     op.wait_for_selector("form.add-blank")

@@ -44,8 +44,11 @@ export function drawChart(canvas, history, now = Date.now()) {
   let maxV = 50;
   for (const s of S) maxV = Math.max(maxV, s.tool ?? 0, s.toolT ?? 0, s.bed ?? 0, s.bedT ?? 0);
   maxV = Math.ceil((maxV + 10) / 50) * 50;
-  const t0 = now - history.windowS * 1000;
-  const X = (t) => left + ((t - t0) / (history.windowS * 1000)) * pw;
+  // Show the last 1–5 minutes: as much as there is data for, so a freshly opened page is readable.
+  const span = S.length ? (now - S[0].t) / 1000 : 0;
+  const windowS = Math.min(history.windowS, Math.max(60, Math.ceil(span / 60) * 60));
+  const t0 = now - windowS * 1000;
+  const X = (t) => left + ((t - t0) / (windowS * 1000)) * pw;
   const Y = (v) => top + ph - (v / maxV) * ph;
   ctx.font = "10px system-ui, sans-serif";
   ctx.fillStyle = "#8b98ab";
@@ -59,9 +62,11 @@ export function drawChart(canvas, history, now = Date.now()) {
   }
   ctx.textAlign = "center";
   ctx.textBaseline = "top";
-  for (let m = 0; m <= history.windowS / 60; m++) {
-    const x = X(now - m * 60000);
-    ctx.fillText(m === 0 ? "now" : `-${m}m`, Math.max(left + 8, Math.min(x, left + pw - 8)), top + ph + 3);
+  const step = windowS <= 60 ? 15 : 60; // s between time labels
+  for (let k = 0; k * step <= windowS; k++) {
+    const x = X(now - k * step * 1000);
+    const label = k === 0 ? "now" : step < 60 ? `-${k * step}s` : `-${(k * step) / 60}m`;
+    ctx.fillText(label, Math.max(left + 8, Math.min(x, left + pw - 10)), top + ph + 3);
   }
   const series = (key, colour, dashed) => {
     ctx.beginPath();

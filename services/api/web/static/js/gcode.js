@@ -96,7 +96,25 @@ export function parseGcode(text) {
     for (let i = 4; i < L.moves.length; i += 5) if (L.moves[i] > 0) return true;
     return false;
   });
-  return { layers: kept, bounds, meta };
+  // Fit the view to the part: the first layer often carries a purge line or skirt far away,
+  // so when there are more layers the bounds come from the second layer up.
+  const partBounds = kept.length > 1 ? extrusionBounds(kept.slice(1)) : null;
+  return { layers: kept, bounds: partBounds && Number.isFinite(partBounds.minX) ? partBounds : bounds, allBounds: bounds, meta };
+}
+
+function extrusionBounds(layers) {
+  const b = { minX: Infinity, minY: Infinity, maxX: -Infinity, maxY: -Infinity };
+  for (const L of layers) {
+    const m = L.moves;
+    for (let i = 0; i < m.length; i += 5) {
+      if (!m[i + 4]) continue;
+      b.minX = Math.min(b.minX, m[i], m[i + 2]);
+      b.maxX = Math.max(b.maxX, m[i], m[i + 2]);
+      b.minY = Math.min(b.minY, m[i + 1], m[i + 3]);
+      b.maxY = Math.max(b.maxY, m[i + 1], m[i + 3]);
+    }
+  }
+  return b;
 }
 
 /** Draw one layer (and the one below, faint) onto a 2D canvas context, fitted to the bounds. */
@@ -105,7 +123,7 @@ export function drawLayer(ctx, width, height, parsed, index, { showTravel = true
   ctx.fillRect(0, 0, width, height);
   const { bounds, layers } = parsed;
   if (!layers.length || !Number.isFinite(bounds.minX)) return;
-  const pad = 16;
+  const pad = 24;
   const bw = Math.max(bounds.maxX - bounds.minX, 1e-3);
   const bh = Math.max(bounds.maxY - bounds.minY, 1e-3);
   const s = Math.min((width - 2 * pad) / bw, (height - 2 * pad) / bh);
