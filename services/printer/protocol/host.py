@@ -104,6 +104,7 @@ class HostProtocol:
         self.last_error: str | None = None
         self._reset_link_state()
         self._job: Iterator[Command] | None = None
+        self._job_peek: Command | None = None
         self._job_done = True
         self._job_paused = False
 
@@ -124,6 +125,7 @@ class HostProtocol:
         self._pokes = 0
         self._hello_at: float | None = None
         self._m115_line: int | None = None
+        self._identified = False
         self._next_poll = 0.0
         self._max_b: int | None = None
 
@@ -143,6 +145,7 @@ class HostProtocol:
         if self.phase is not Phase.ready:
             raise RuntimeError(f"cannot start a job while {self.phase.value}")
         self._job = iter(commands)
+        self._job_peek = None
         self._job_done = False
         self._job_paused = False
 
@@ -160,10 +163,11 @@ class HostProtocol:
         """Stop feeding the file; queue the end script. Lines already numbered still go out
         (Marlin waits for them in order), then the end script, then JobFinished."""
         self._job = iter(Command(c, kind="end") for c in end_script)
+        self._job_peek = None
         self._job_paused = False
 
     def _drop_job(self) -> None:
-        self._job, self._job_done, self._job_paused = None, True, False
+        self._job, self._job_done, self._job_paused, self._job_peek = None, True, False, None
 
     def enqueue(self, command: str, kind: str = "host") -> None:
         """A host command (sent before further job lines)."""
@@ -213,8 +217,13 @@ class HostProtocol:
         if self.phase is not Phase.ready:
             return None
         if self._recover is not None:
-            if self._recover_sent or (self._junk > 0 and now < self._last_rx + self.config.resend_quiet_s):
+            if self._recover_sent:
                 return None
+            waiting_ok = self._after_resend and self._resend_sends_ok is not False
+            if self._junk > 0 or waiting_ok:
+                if now < self._last_rx + self.config.resend_quiet_s:
+                    return None
+                self._after_resend = False  # no ok after this Resend: carry on as if it came
             m = self._recover
             self._recover_sent = True
             cmd, data = self._history[m]
@@ -265,6 +274,9 @@ class HostProtocol:
             return self._priority.popleft()
         if self._job is None or self._job_paused:
             return None
+        if self._job_peek is not None:
+            cmd, self._job_peek = self._job_peek, None
+            return cmd
         cmd = next(self._job, None)
         if cmd is None:
             self._job = None
@@ -305,14 +317,14 @@ class HostProtocol:
         self._on_ok(r, events, now)
 
     def _on_ok(self, r: Reply | None, events: list[Event], now: float) -> None:
+        if self.phase is Phase.handshake:
+            self._advance_handshake(events)
+            return
         if not self._outstanding:
             return  # an ok we did not ask for (e.g. a late one after a timeout): no credit owed
         n = self._outstanding.popleft()
         entry = self._history.get(n)
         cmd = entry[0] if entry else None
-        if self.phase is Phase.handshake:
-            self._advance_handshake(n, events)
-            return
         if cmd is not None and cmd.kind in ("job", "end"):
             events.append(Acknowledged(n, cmd))
         if self._recover is not None and self._recover_sent and n >= self._recover:
@@ -320,18 +332,23 @@ class HostProtocol:
             self._recover_sent = False
         self._check_job_done(events, now)
 
-    def _advance_handshake(self, n: int, events: list[Event]) -> None:
-        if self._outstanding:
-            return
+    def _advance_handshake(self, events: list[Event]) -> None:
+        """oks during the handshake are matched by content, not counted: a board that boots
+        while we say hello answers one hello or two, and only the ok after the M115 report
+        (or after "Unknown command" from firmware without M115) ends the handshake."""
         if self._m115_line is None:
+            self._outstanding.clear()
             self._m115_line = self._next_line  # the hello was answered: identify with M115 next
+            self._identified = False
             return
-        if n >= self._m115_line:
-            self.phase = Phase.ready
-            if self.capabilities.get("AUTOREPORT_TEMP"):
-                self._priority.append(Command(f"M155 S{self.config.autoreport_s}"))
-            self._next_poll = self.clock()
-            events.append(Connected(self.firmware.get("FIRMWARE_NAME"), dict(self.capabilities)))
+        if self._m115_line >= self._next_line or not self._identified:
+            return  # a second hello's ok
+        self._outstanding.clear()
+        self.phase = Phase.ready
+        if self.capabilities.get("AUTOREPORT_TEMP"):
+            self._priority.append(Command(f"M155 S{self.config.autoreport_s}"))
+        self._next_poll = self.clock()
+        events.append(Connected(self.firmware.get("FIRMWARE_NAME"), dict(self.capabilities)))
 
     def _on_resend(self, r: Reply, events: list[Event], now: float) -> None:
         m = r.line_no
@@ -402,7 +419,7 @@ class HostProtocol:
 
     def _on_wait(self, r: Reply, events: list[Event], now: float) -> None:
         # "wait": the command buffer is empty. Anything we believe outstanding was lost: poke.
-        if self.phase is Phase.ready and self._outstanding and self._recover is None:
+        if self.phase is Phase.ready and self._outstanding:
             self._poke(now)
 
     def _on_temperature(self, r: Reply, events: list[Event], now: float) -> None:
@@ -411,12 +428,15 @@ class HostProtocol:
 
     def _on_firmware(self, r: Reply, events: list[Event], now: float) -> None:
         self.firmware = dict(r.info)
+        self._identified = True
 
     def _on_capability(self, r: Reply, events: list[Event], now: float) -> None:
         assert r.capability is not None
         self.capabilities[r.capability[0]] = r.capability[1]
 
     def _on_echo(self, r: Reply, events: list[Event], now: float) -> None:
+        if self.phase is Phase.handshake and "M115" in r.text:
+            self._identified = True  # "Unknown command: M115": old firmware, no report
         if r.text:
             events.append(Message(r.text))
 
@@ -429,7 +449,8 @@ class HostProtocol:
         if self.phase is not Phase.ready:
             return None
         deadlines = []
-        if self._recover is not None and not self._recover_sent and self._junk > 0:
+        if self._recover is not None and not self._recover_sent and (
+                self._junk > 0 or (self._after_resend and self._resend_sends_ok is not False)):
             deadlines.append(self._last_rx + c.resend_quiet_s)
         if self._outstanding:
             deadlines.append(self._last_rx + self._timeout())
@@ -475,8 +496,15 @@ class HostProtocol:
             self._priority.appendleft(Command("M105", kind="poke"))
 
     def _check_job_done(self, events: list[Event], now: float) -> None:
-        if self._job_done or self._job is not None or self._send_from is not None or self._recover is not None:
+        if self._job_done or self._send_from is not None or self._recover is not None:
             return
+        if self._job is not None:
+            if self._job_paused or self._job_peek is not None:
+                return
+            self._job_peek = next(self._job, None)  # is the file exhausted?
+            if self._job_peek is not None:
+                return
+            self._job = None
         for n in self._outstanding:
             entry = self._history.get(n)
             if entry and entry[0].kind in ("job", "end"):
