@@ -121,6 +121,16 @@ def draw_clutter(img: np.ndarray, rng: np.random.Generator) -> None:
             cv2.ellipse(img, (int(cx), int(cy)), axes, rng.uniform(0, 180), 0, 360, tuple(float(v) for v in rng.uniform(0.1, 0.9, 3)), max(2, int(14 * s)), cv2.LINE_AA)
 
 
+def draw_specks(img: np.ndarray, rng: np.random.Generator) -> None:
+    """Dust, crumbs and stains: small dark and light dots anywhere (also next to the key)."""
+    H, W = img.shape[:2]
+    s = W / 4000.0
+    for _ in range(int(rng.integers(40, 200))):
+        r = max(1, int(rng.uniform(1.5, 7) * s))
+        tone = float(rng.uniform(0.0, 0.3) if rng.random() < 0.6 else rng.uniform(0.7, 1.0))
+        cv2.circle(img, (int(rng.uniform(0, W)), int(rng.uniform(0, H))), r, (tone, tone, tone), -1, cv2.LINE_AA)
+
+
 def _text(img: np.ndarray, txt: str, org: tuple[int, int], scale: float, colour, thick: int) -> None:
     """putText for float images: draw the glyphs into an 8-bit mask, then blend the colour in."""
     font = cv2.FONT_HERSHEY_SIMPLEX

@@ -48,6 +48,9 @@ class Look:
     shadow: float  # darkening under the key, 0..1
     groove_dark: float  # the groove's floor relative to the face
     scratches: int
+    glare: float  # peak extra brightness of a specular glare spot on the face (0: none)
+    glare_at: tuple[float, float]  # mm, blade frame
+    glare_radius: float  # mm
 
 
 def random_look(blank: BlankSpec, rng: np.random.Generator) -> Look:
@@ -72,6 +75,9 @@ def random_look(blank: BlankSpec, rng: np.random.Generator) -> Look:
         shadow=float(rng.uniform(0.25, 0.6)),
         groove_dark=float(rng.uniform(0.45, 0.75)),
         scratches=int(rng.integers(5, 40)),
+        glare=float(rng.uniform(0.4, 1.3)) if rng.random() < 0.5 else 0.0,
+        glare_at=(float(rng.uniform(-0.3 * blank.handle.length, blank.length)), float(rng.uniform(0, blank.width))),
+        glare_radius=float(rng.uniform(1.0, 5.0)),
     )
 
 
@@ -130,6 +136,10 @@ def face_canvas(truth: KeyTruth, cv: geo.Canvas, cov: dict, look: Look, rng: np.
     mm = max(1, int(cv.nx / cv.scale))
     lum += 0.035 * _noise(rng, shape, (int(cv.ny / cv.scale * 6), mm // 3))  # brushed along x
     lum += 0.02 * _noise(rng, shape, (int(cv.ny / cv.scale), mm))
+    if look.glare > 0:  # a lamp's reflection: saturates the sensor over part of the face
+        gx, gy = look.glare_at
+        r2 = (xs - np.float32(gx)) ** 2 + (ys - np.float32(gy)) ** 2
+        lum += np.float32(look.glare) * np.exp(r2 * np.float32(-0.5 / look.glare_radius**2))
     col = lum[..., None] * look.metal
     hc = geo._cols(cv, -b.handle.length - 1, 0.5)
     handle = geo.cover(geo.handle_sdf(b, xs[:, hc], ys), cv.scale)[..., None]
@@ -144,7 +154,7 @@ def face_canvas(truth: KeyTruth, cv: geo.Canvas, cov: dict, look: Look, rng: np.
         col[:, bc] *= 1 - inb[..., None] * (1 - shade)
     s = cv.scale
     for _ in range(look.scratches):
-        x0 = rng.uniform(-b.handle.length, b.length)
+        x0 = rng.uniform(-b.handle.length if look.head_is_metal else 0.3, b.length)
         y0 = rng.uniform(0, b.width) if x0 > 0 else rng.uniform(b.width / 2 - b.handle.width / 2, b.width / 2 + b.handle.width / 2)
         ang, ln = rng.uniform(-0.6, 0.6), rng.uniform(0.5, 6.0)
         p0 = ((x0 - cv.x0) * s, (cv.y1 - y0) * s)

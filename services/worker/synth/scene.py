@@ -67,6 +67,7 @@ def synthesize(
     W, H = size
     img = background.table_texture(size, rng["table"])
     background.draw_clutter(img, rng["table"])
+    background.draw_specks(img, rng["table"])
     render.render_key(img, key, cam, look, rng["look"])
     img *= background.illumination(size, rng["table"])
     opt = optics.random_optics(size, rng["optics"], jpeg_quality)
@@ -107,7 +108,7 @@ def synthesize(
         },
         "render": {
             "metal": _r(look.metal, 4), "head_is_metal": look.head_is_metal,
-            "light": _r(look.light, 4), "blur_px": round(opt.blur_px, 3),
+            "light": _r(look.light, 4), "glare": round(look.glare, 3), "blur_px": round(opt.blur_px, 3),
             "dof_blur_px": round(opt.dof_blur_px, 3), "noise_gain": opt.noise_gain,
             "jpeg_quality": opt.jpeg_quality,
         },

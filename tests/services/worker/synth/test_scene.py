@@ -14,6 +14,7 @@ from services.worker.synth.truth import key_truth
 from shared.schemas.annotations import parse_annotations
 
 SMALL = (1600, 1200)
+TINY = (960, 720)  # where the size does not matter
 
 
 def _decode(jpeg: bytes) -> np.ndarray:
@@ -23,18 +24,18 @@ def _decode(jpeg: bytes) -> np.ndarray:
 
 
 def test_same_seed_same_files_other_seed_other_key(blanks):
-    a = synthesize(blanks["KW1"], 5, SMALL)
-    b = synthesize(blanks["KW1"], 5, SMALL)
-    c = synthesize(blanks["KW1"], 6, SMALL)
+    a = synthesize(blanks["KW1"], 5, TINY)
+    b = synthesize(blanks["KW1"], 5, TINY)
+    c = synthesize(blanks["KW1"], 6, TINY)
     assert a.jpeg == b.jpeg and a.annotations == b.annotations and a.truth == b.truth
     assert a.jpeg != c.jpeg and a.truth["upper"] != c.truth["upper"]
 
 
 def test_the_key_does_not_depend_on_size_and_the_photo_not_on_click_noise(blanks):
-    small = synthesize(blanks["TRK-A"], 8, SMALL, tilt_deg=10)
-    other = synthesize(blanks["TRK-A"], 8, (1200, 900), tilt_deg=10, click_sigma=3.0)
+    small = synthesize(blanks["TRK-A"], 8, TINY, tilt_deg=10)
+    other = synthesize(blanks["TRK-A"], 8, (640, 480), tilt_deg=10, click_sigma=3.0)
     assert small.truth["upper"] == other.truth["upper"] and small.truth["lower"] == other.truth["lower"]
-    noisier = synthesize(blanks["TRK-A"], 8, SMALL, tilt_deg=10, click_sigma=3.0)
+    noisier = synthesize(blanks["TRK-A"], 8, TINY, tilt_deg=10, click_sigma=3.0)
     assert noisier.jpeg == small.jpeg and noisier.annotations != small.annotations
 
 
