@@ -78,6 +78,7 @@ class _Print:
 class _PendingResult:
     job_id: str
     result: PrintResult
+    final_progress: PrintProgress | None = None  # a completed print's 100 %, reported before the result
     attempts: int = 0
     next_try: float = 0.0
 
@@ -123,6 +124,7 @@ class PrinterDaemon:
         self._runner: Runner | None = None
         self._handshaking: Runner | None = None  # opened, waiting for the firmware's handshake
         self._handshake_deadline = 0.0
+        self._last_progress: PrintProgress | None = None
         self._registered = False
         self._print: _Print | None = None
         self._pending: _PendingResult | None = None
@@ -356,11 +358,14 @@ class PrinterDaemon:
         state = st.state
         if self._print is None and state in (PrinterState.printing, PrinterState.paused):
             state = PrinterState.operational  # a print that ended but whose runner state lags
+        progress = st.progress if job_id is not None else None
+        if progress is not None:
+            self._last_progress = progress
         return PrinterStatusReport(
             state=state,
             temperatures=st.temperatures,
             job_id=job_id,
-            progress=st.progress if job_id is not None else None,
+            progress=progress,
             firmware=st.firmware or self._firmware,
             error=st.error,
         )
@@ -443,7 +448,17 @@ class PrinterDaemon:
     def _finish(self, result: PrintResult) -> None:
         assert self._print is not None
         log.info("job %s ended %s%s", self._print.job_id, result.result, f": {result.reason}" if result.reason else "")
-        self._pending = _PendingResult(job_id=self._print.job_id, result=result)
+        final = None
+        last = self._last_progress
+        if result.result == "completed" and last is not None:
+            # every line was acknowledged: the job's record should end at 100 %, not at the last 2 Hz sample
+            final = last.model_copy(update={
+                "lines_sent": last.lines_total, "bytes_sent": last.bytes_total, "percent": 100.0,
+                "layer": last.layers or last.layer, "eta_s": 0.0,
+                "elapsed_s": result.elapsed_s if result.elapsed_s is not None else last.elapsed_s,
+            })
+        self._last_progress = None
+        self._pending = _PendingResult(job_id=self._print.job_id, result=result, final_progress=final)
         self._print.gcode.unlink(missing_ok=True)
         self._print = None
         self.prints_finished += 1
@@ -454,6 +469,17 @@ class PrinterDaemon:
         if p is None:
             return
         try:
+            if p.final_progress is not None:
+                st = self._status()
+                try:
+                    self.api.report_status(self.cfg.printer, PrinterStatusReport(
+                        state=PrinterState.operational,
+                        temperatures=st.temperatures if st is not None else Temperatures(),
+                        job_id=p.job_id, progress=p.final_progress,
+                        firmware=self._firmware))
+                except ApiRejected as e:
+                    log.warning("final progress of job %s refused: %s", p.job_id, e)
+                p.final_progress = None
             self.api.post_result(p.job_id, p.result)
         except ApiUnavailable as e:
             p.attempts += 1
