@@ -172,7 +172,8 @@ export async function render(main, _params, query) {
       let extra = "";
       if (Hi && pts.length) {
         const xs = pts.map((p) => apply(Hi, ...p)[0]);
-        extra = `, ${Math.min(...xs).toFixed(1)}–${Math.max(...xs).toFixed(1)} mm`;
+        const mm = (v) => (Math.abs(v) < 0.05 ? 0 : v).toFixed(1);
+        extra = `, ${mm(Math.min(...xs))}–${mm(Math.max(...xs))} mm`;
       }
       rows.push(item(pts.length >= 2, `${c === "upper" ? "Upper" : "Lower"} curve: ${pts.length} point${pts.length === 1 ? "" : "s"}${extra}`));
     }
@@ -184,7 +185,8 @@ export async function render(main, _params, query) {
     blank = blanks.find((b) => b.name === name) || null;
     clear(blankInfo);
     if (blank) {
-      blankInfo.append(h("div", { class: "ref-pair" }, referenceImage(blank), schematic(blank)), dimensions(blank));
+      blankInfo.append(h("div", { class: "ref-pair ref-pair-compact" }, referenceImage(blank), schematic(blank)),
+        h("details", { class: "dims-details", open: true }, h("summary", {}, "Dimensions"), dimensions(blank)));
       ann.setBlade(blank.length, blank.width, CURVES_OF[blank.cut] || ["lower", "upper"]);
     } else {
       ann.setBlade(null, null);

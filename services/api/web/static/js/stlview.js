@@ -43,7 +43,7 @@ export function stlViewer(container, arrayBuffer) {
   const radius = Math.max(size.x, size.y, size.z) * 0.75 || 10;
   const camera = new THREE.PerspectiveCamera(35, width / height, radius / 50, radius * 50);
   camera.up.set(0, 0, 1);
-  camera.position.set(radius * 0.6, -radius * 1.9, radius * 1.4);
+  camera.position.set(radius * 0.45, -radius * 1.45, radius * 1.05);
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.enableDamping = false;
   controls.target.set(0, 0, 0);
