@@ -76,8 +76,13 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         with open_database(settings).session() as s:
             blank = get_blank(s, annotations.blank)
+    if args.outdir.exists() and not args.outdir.is_dir():
+        raise UserError(f"output directory {str(args.outdir)!r} exists and is not a directory")
     options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
-    report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options)
+    try:
+        report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options)
+    except OSError as e:  # the photo's own read errors are UserErrors already: this is OUTDIR
+        raise UserError(f"cannot write to {str(args.outdir)!r}: {e.strerror or e}") from None
     mesh = report["mesh"]
     for w in report["warnings"]:
         print(f"keyprint: warning: {w}", file=sys.stderr)

@@ -57,6 +57,7 @@ def assert_refused(result: subprocess.CompletedProcess, *needles: str, out: Path
     assert not out.exists() or not any(out.iterdir()), list(out.iterdir())
 
 
+@pytest.mark.slow
 def test_reconstructs_with_the_blank_from_the_database(case, cli_env):
     r = run([case["photo"], write_ann(case, case["ann"]), "-o", case["out"]], cli_env)
     assert r.returncode == 0, r.stderr
@@ -193,6 +194,15 @@ def test_bad_blank_file(case, cli_env):
     assert_refused(r, "blank file", "rib_thickness (9.0) must be less than thickness", out=case["out"])
 
 
+def test_outdir_that_is_a_file(case, cli_env):
+    case["out"].write_text("not a directory")
+    r = run([case["photo"], write_ann(case, case["ann"]), "-o", case["out"], "--blank-file", case["blank_file"]], cli_env)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "exists and is not a directory" in r.stderr and "Traceback" not in r.stderr
+    assert case["out"].read_text() == "not a directory"
+
+
+@pytest.mark.slow
 def test_earlier_outputs_survive_a_failed_run(case, cli_env):
     assert run([case["photo"], write_ann(case, case["ann"]), "-o", case["out"], "--blank-file", case["blank_file"]], cli_env).returncode == 0
     before = {p.name: p.read_bytes() for p in case["out"].iterdir()}
