@@ -25,6 +25,7 @@ from shared.config import Settings, get_settings
 from shared.errors import UserError
 
 PY = sys.executable
+log = logging.getLogger("keyprint.serve")
 STOP_GRACE_S = 8.0
 
 
@@ -164,9 +165,12 @@ class Child:
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str], *, first_line: bool = False):
         self.name = name
+        self.kind = argv[3]  # "worker" | "simulate-printer" | "printer-daemon"
+        self.kind = {"simulate-printer": "sim", "printer-daemon": "daemon"}.get(self.kind, self.kind)
+        self.reported = False
         self.proc = subprocess.Popen(
             argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            start_new_session=True,
+            start_new_session=True, preexec_fn=_die_with_parent,
         )
         self._first: list[str] = []
         self._got_first = threading.Event()
@@ -191,21 +195,29 @@ class Child:
         return self._first[0]
 
     def stop(self) -> None:
+        """SIGTERM to the child itself (a Celery worker then stops its own pool: warm shutdown)."""
         if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                return
+            self.proc.terminate()
 
     def wait_or_kill(self, deadline: float) -> None:
         try:
             self.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
+            print(f"[serve] {self.name} did not stop in time; killing it", flush=True)
             try:
                 os.killpg(self.proc.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
             self.proc.wait()
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM it if serve dies, even by SIGKILL (Linux prctl)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _port_free(host: str, port: int) -> bool:
@@ -253,6 +265,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not _port_free(args.host, args.port):
         raise UserError(f"{args.host}:{args.port} is already in use (pick another --port)")
     logging.basicConfig(level=logging.INFO, format="[api] %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     settings = get_settings()
     tokens = serve_tokens(settings)
     tokens_file = args.tokens_file or settings.data_dir / "serve-tokens.json"
@@ -263,11 +276,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     env = _child_env(settings)
     url = f"http://{args.host}:{args.port}"
     children: list[Child] = []
-    stopping = threading.Event()
+    server = api = None
 
-    def shutdown(*_a) -> None:  # noqa: ANN002
-        stopping.set()
+    def on_sigterm(*_a) -> None:  # noqa: ANN002
+        raise KeyboardInterrupt  # the same orderly stop as Ctrl-C, wherever startup is
 
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         for i in range(args.workers):
             children.append(Child(f"worker-{i + 1}", [PY, "-m", "services.cli", "worker",
@@ -275,7 +289,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
         app = create_app(settings)
         server = _uvicorn_server(app, args.host, args.port)
         api = threading.Thread(target=server.run, name="uvicorn", daemon=True)
-        previous = signal.signal(signal.SIGTERM, lambda *_: (shutdown(), server.handle_exit(signal.SIGTERM, None)))
         api.start()
         _wait_listening(args.host, args.port, server)
         for i in range(args.sim_printers):
@@ -283,7 +296,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             sim = Child(f"{name}-sim", [PY, "-m", "services.cli", "simulate-printer",
                                         "--time-scale", f"{args.sim_time_scale:g}"], env, first_line=True)
             children.append(sim)
-            pty = sim.first_line(timeout=20).split()[-1]
+            pty = sim.first_line(timeout=30).split()[-1]
             denv = dict(env, KEYPRINT_PRINTER_TOKEN=tokens["printer"])
             children.append(Child(name, [PY, "-m", "services.cli", "printer-daemon", "--api", url,
                                          "--printer", name, "--port", pty], denv))
@@ -291,26 +304,34 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"operator token:  {tokens['operator']}", flush=True)
         print(f"submitter token: {tokens['submitter']}", flush=True)
         print(f"tokens also in {tokens_file}; data in {settings.data_dir}; Ctrl-C stops everything", flush=True)
-        while api.is_alive() and not stopping.is_set():
+        while api.is_alive():
             for c in children:
                 code = c.proc.poll()
-                if code is not None and not getattr(c, "reported", False):
+                if code is not None and not c.reported:
                     c.reported = True
                     print(f"[serve] {c.name} exited with code {code}", flush=True)
             api.join(timeout=0.5)
     except KeyboardInterrupt:
-        pass
+        print("[serve] stopping: printer daemons, simulators, workers, then the API", flush=True)
     finally:
-        for c in reversed(children):
-            c.stop()
-        if "server" in locals():
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the cleanup
+        # daemons first, while the API still answers (they report the print they stop)
+        for group in (lambda c: c.kind == "daemon", lambda c: c.kind == "sim", lambda c: c.kind == "worker"):
+            members = [c for c in children if group(c)]
+            for c in members:
+                c.stop()
+            deadline = time.monotonic() + STOP_GRACE_S
+            for c in members:
+                c.wait_or_kill(deadline)
+            log.info("stopped %s in %.1f s", ", ".join(c.name for c in members) or "-",
+                     STOP_GRACE_S - (deadline - time.monotonic()))
+        if server is not None:
+            t0 = time.monotonic()
             server.should_exit = True
             app.state.stopping.set()
             api.join(timeout=STOP_GRACE_S)
-            signal.signal(signal.SIGTERM, previous)
-        deadline = time.monotonic() + STOP_GRACE_S
-        for c in reversed(children):
-            c.wait_or_kill(deadline)
+            log.info("stopped the API in %.1f s", time.monotonic() - t0)
+        signal.signal(signal.SIGTERM, previous)
         print("[serve] stopped", flush=True)
     return 0
 
