@@ -35,7 +35,12 @@ CURVE_SEARCH_PX = 7.0  # half-range of a curve point's search along its normal
 CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
 WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
-JUMP_PX = 1.5  # a point this far from its neighbours' median offset is clutter
+JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
+GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
+END_MM = 0.3  # next to the shoulder and the tip other edges interfere: extrapolate instead
+END_FIT_MM = 0.6  # ... linearly from this much of the curve inside
+KINK_DEG = 20.0  # a click where the polyline turns more than this is a corner of the cut
+ROUND_PX = 3.5  # blur rounds a corner over about this radius; the corner is rebuilt from lines
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -243,8 +248,7 @@ def snap_polyline(
     typical = float(np.median(st[strong, 0])) if strong.any() else 0.0
     usable = (snr >= WEAK_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off)
     # Continuity: among usable candidates, take the one closest to the neighbours' consensus.
-    r = max(4, int(round(3 * ppm * 0.5 / (CURVE_STEP_PX))))  # about 1.5 mm either side... capped
-    r = min(r, 40)
+    r = 12  # samples either side (6 px): long enough to outvote clutter, short enough to bend
     cons = _rolling_median(np.where(usable[:, 0], best, np.nan), r)
     cons = np.where(np.isfinite(cons), cons, 0.0)
     dist = np.where(usable, np.abs(np.nan_to_num(off) - cons[:, None]), np.inf)
@@ -253,10 +257,124 @@ def snap_polyline(
     chosen = off[rows, pick]
     ok = np.isfinite(dist[rows, pick]) & (dist[rows, pick] <= JUMP_PX / ppm)
     final = np.where(ok, np.nan_to_num(chosen), 0.0)
+    # Short gaps (a glint, the blur where the curve meets the handle) are bridged by
+    # interpolating the neighbours' offsets from the polyline, which keeps the polyline's kinks;
+    # long gaps keep the clicks.
+    t_along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(base, axis=0).T))])
+    bridged = ~ok & _short_gaps(~ok, t_along, GAP_BRIDGE_MM)
+    if ok.sum() >= 2 and bridged.any():
+        final[bridged] = np.interp(t_along[bridged], t_along[ok], final[ok])
+        ok = ok | bridged
     pts = base + final[:, None] * nrm
     s = np.where(ok, snr[rows, pick], snr[:, 0])
     med = float(np.median(snr[ok, 0] if ok.any() else snr[:, 0]))
     return pts, ~ok, s, med
+
+
+def sharpen_corners(pts: np.ndarray, weak: np.ndarray, poly_mm: np.ndarray, ppm: float) -> np.ndarray:
+    """Rebuild the cut's sharp corners, which blur rounds off, from the straight runs beside them.
+
+    At every click where the clicked polyline turns by more than ``KINK_DEG``, a line is fitted
+    to the snapped points on each side (outside the blur's rounding, inside half the distance to
+    the next click) and the snapped points near the corner are moved onto the two lines, up to
+    their intersection. ``pts`` (m, 2) mm in polyline order; returns a new array.
+    """
+    out = pts.copy()
+    if len(poly_mm) < 3:
+        return out
+    d = np.diff(poly_mm, axis=0)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    turn = np.degrees(np.abs((ang[1:] - ang[:-1] + np.pi) % (2 * np.pi) - np.pi))
+    seglen = np.hypot(d[:, 0], d[:, 1])
+    r_round = ROUND_PX / ppm
+    for v in np.nonzero(turn > KINK_DEG)[0] + 1:
+        corner = poly_mm[v]
+        reach_a = min(0.5 * seglen[v - 1], 1.0)
+        reach_b = min(0.5 * seglen[v], 1.0)
+        if min(reach_a, reach_b) < r_round + 4.0 / ppm:
+            continue
+        dist = np.hypot(*(pts - corner).T)
+        i0 = int(np.argmin(dist))
+        idx = np.arange(len(pts))
+        side_a = (idx < i0) & (dist > r_round) & (dist < reach_a) & ~weak
+        side_b = (idx > i0) & (dist > r_round) & (dist < reach_b) & ~weak
+        if side_a.sum() < 5 or side_b.sum() < 5:
+            continue
+        la, lb = _tls_line(pts[side_a]), _tls_line(pts[side_b])
+        p = np.cross(la, lb)
+        if abs(p[2]) < 1e-12:
+            continue
+        apex = p[:2] / p[2]
+        if np.hypot(*(apex - corner)) > 2 * r_round + 3.0 / ppm:
+            continue  # the lines do not meet near the click: not a clean corner
+        near = (dist <= r_round * 1.5)
+        ia = near & (idx < i0)
+        ib = near & (idx >= i0)
+        # project the rounded points onto their side's line, clipped at the apex
+        out[ia] = _project_clip(pts[ia], la, apex, pts[side_a].mean(0))
+        out[ib] = _project_clip(pts[ib], lb, apex, pts[side_b].mean(0))
+        j = i0 if np.hypot(*(pts[i0] - apex)) < r_round * 1.5 else None
+        if j is not None:
+            out[j] = apex
+    return out
+
+
+def _tls_line(p: np.ndarray) -> np.ndarray:
+    mu = p.mean(0)
+    _, _, vt = np.linalg.svd(p - mu, full_matrices=False)
+    n = vt[-1]
+    return np.array([n[0], n[1], -n @ mu])
+
+
+def _project_clip(p: np.ndarray, line: np.ndarray, apex: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """Points projected onto ``line``, none beyond ``apex`` as seen from ``inner``."""
+    n = line[:2]
+    q = p - (p @ n + line[2])[:, None] * n
+    u = apex - inner
+    L = np.hypot(*u)
+    if L < 1e-12:
+        return q
+    u = u / L
+    t = np.clip((q - inner) @ u, None, L)
+    return inner + t[:, None] * u
+
+
+def _extrapolate_ends(pts, weak, snr, length):
+    """Drop the points within ``END_MM`` of the shoulder and the tip; extend linearly to both."""
+    x = pts[:, 0]
+    keep = (x >= END_MM) & (x <= length - END_MM)
+    if keep.sum() < 4:
+        return pts, weak, snr
+    p, w, s = pts[keep], weak[keep], snr[keep]
+    ends = []
+    for sel, x_end in (((p[:, 0] <= END_MM + END_FIT_MM) & ~w, 0.0), ((p[:, 0] >= length - END_MM - END_FIT_MM) & ~w, length)):
+        if sel.sum() >= 4:
+            a, b = np.polyfit(p[sel, 0], p[sel, 1], 1)
+            ends.append((np.array([[x_end, a * x_end + b]]), False))
+        else:
+            src = pts[0] if x_end == 0.0 else pts[-1]
+            ends.append((src[None, :], True))
+    p = np.concatenate([ends[0][0], p, ends[1][0]])
+    w = np.concatenate([[ends[0][1]], w, [ends[1][1]]])
+    s = np.concatenate([[0.0], s, [0.0]])
+    return p, w, s
+
+
+def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
+    """True on runs of ``mask`` shorter than ``max_len`` (in ``t`` units)."""
+    out = np.zeros_like(mask)
+    i, n = 0, len(mask)
+    while i < n:
+        if mask[i]:
+            j = i
+            while j + 1 < n and mask[j + 1]:
+                j += 1
+            if t[j] - t[i] <= max_len:
+                out[i : j + 1] = True
+            i = j + 1
+        else:
+            i += 1
+    return out
 
 
 def _spans(x: np.ndarray, mask: np.ndarray, min_len: float = 0.0) -> list[tuple[float, float]]:
@@ -282,6 +400,8 @@ def refine_curve(
     mm = apply_h(np.linalg.inv(H), np.asarray(clicks_px, dtype=float))
     mm = mm[np.argsort(mm[:, 0], kind="stable")]
     pts, weak, snr, med = snap_polyline(gray, H, mm, ppm)
+    pts = sharpen_corners(pts, weak, mm, ppm)
+    pts, weak, snr = _extrapolate_ends(pts, weak, snr, blank.length)
     return CurveRefinement(
         name=name,
         points_px=apply_h(H, pts),
