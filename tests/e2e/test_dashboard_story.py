@@ -250,6 +250,12 @@ def test_dashboard_story(server, photo, browser):
     screenshot(op, "09-job-completed-operator")
     op.click("a.nav-link[href='/blanks']")
     op.wait_for_selector("form.add-blank")
+    # an operator adds a blank; its card (with the reference image drawn from its dimensions) appears
+    for field, value in {"name": "TRK-UI", "length": "31", "width": "8.4", "thickness": "2.3",
+                         "rib_thickness": "1.1", "handle_length": "22", "handle_width": "20"}.items():
+        op.fill(f"#nb-{field}", value)
+    op.click("form.add-blank button[type=submit]")
+    op.wait_for_selector(".blank-card[data-blank='TRK-UI'] img.ref-img[src^='blob:']")
     screenshot(op, "10-blanks-operator")
 
     # the submitter's open job page followed along without a reload

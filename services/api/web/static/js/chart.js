@@ -74,12 +74,16 @@ export function drawChart(canvas, history, now = Date.now()) {
     ctx.lineWidth = dashed ? 1 : 2;
     ctx.setLineDash(dashed ? [4, 3] : []);
     let pen = false;
+    let last = null;
     for (const s of S) {
       const v = s[key];
-      if (v === null || v === undefined) { pen = false; continue; }
+      if (v === null || v === undefined) { pen = false; last = null; continue; }
       if (pen) ctx.lineTo(X(s.t), Y(v)); else ctx.moveTo(X(s.t), Y(v));
       pen = true;
+      last = v;
     }
+    // The API sends a printer event when something changed: the last value holds until now.
+    if (pen && last !== null) ctx.lineTo(X(now), Y(last));
     ctx.stroke();
     ctx.setLineDash([]);
   };
