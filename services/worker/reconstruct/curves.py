@@ -129,10 +129,6 @@ def check_inside(name: str, px: np.ndarray, mm: np.ndarray, beyond: np.ndarray,
         )
 
 
-def needed_curves(cut: Cut) -> tuple[str, ...]:
-    return cut.curves
-
-
 def extract_curves(
     t: np.ndarray,
     clicks: dict[str, np.ndarray | None],

@@ -23,10 +23,9 @@ import shapely
 from shapely.geometry import Polygon
 
 from services.worker.reconstruct.curves import RefinedCurves
-from services.worker.reconstruct.sections import blade_section, grid_with_division
+from services.worker.reconstruct.sections import CUT_REACH_MM, blade_section, grid_with_division
 from shared.schemas.blank import BlankSpec, Cut
 
-_FAR = 1.0  # mm past the blade that cutting solids reach, so no cut ends flush with a blade face
 # (y, z, x) → (x, y, z): a rotation (det +1) turning an extrusion along z into one along x
 _ALONG_X = [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]
 
@@ -75,8 +74,8 @@ def _curve(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _band(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, x_start: float) -> mf.CrossSection:
-    """The (x, y) region between two curves on grid x, held constant past the tip by _FAR."""
-    xl = np.concatenate([[x_start], x, [x[-1] + _FAR]])
+    """The (x, y) region between two curves on grid x, held constant past the tip by CUT_REACH_MM."""
+    xl = np.concatenate([[x_start], x, [x[-1] + CUT_REACH_MM]])
     lo = np.concatenate([[lower[0]], lower, [lower[-1]]])
     up = np.concatenate([[upper[0]], upper, [upper[-1]]])
     ring = np.concatenate([_curve(xl, lo), _curve(xl, up)[::-1]])
@@ -93,15 +92,15 @@ def build_key(blank: BlankSpec, curves: RefinedCurves) -> mf.Manifold:
     t, w = blank.thickness, blank.width
     blade = _cross_section(blade_section(blank)).extrude(blank.length).transform(_ALONG_X)
     if blank.cut is Cut.edge:
-        floor = np.full_like(u, -_FAR)
-        blade = blade ^ _slab(_band(x, floor, u, -_FAR), -_FAR, t + _FAR)
+        floor = np.full_like(u, -CUT_REACH_MM)
+        blade = blade ^ _slab(_band(x, floor, u, -CUT_REACH_MM), -CUT_REACH_MM, t + CUT_REACH_MM)
     elif blank.cut is Cut.double_edge:
-        blade = blade ^ _slab(_band(x, lo, u, -_FAR), -_FAR, t + _FAR)
+        blade = blade ^ _slab(_band(x, lo, u, -CUT_REACH_MM), -CUT_REACH_MM, t + CUT_REACH_MM)
     else:
-        blade = blade - _slab(_band(x, lo, u, -_FAR), blank.rib_thickness, t + _FAR)
+        blade = blade - _slab(_band(x, lo, u, -CUT_REACH_MM), blank.rib_thickness, t + CUT_REACH_MM)
         if blank.division is not None:
             k = int(np.flatnonzero(np.isclose(x, blank.division, rtol=0, atol=1e-9))[0])
-            blade = blade - _slab(_band(x[k:], lo[k:], u[k:], x[k]), -_FAR, t + _FAR)
+            blade = blade - _slab(_band(x[k:], lo[k:], u[k:], x[k]), -CUT_REACH_MM, t + CUT_REACH_MM)
     hl, hw = blank.handle.length, blank.handle.width
     handle = mf.Manifold.cube([hl, hw, t]).translate([-hl, (w - hw) / 2, 0.0])
     return blade + handle
@@ -180,8 +179,8 @@ def section_areas(blank: BlankSpec, upper: np.ndarray | None, lower: np.ndarray 
         return below(upper)
     if blank.cut is Cut.double_edge:
         return below(upper) - below(lower)
-    hi = blank.thickness + _FAR
-    above_rib = AreaBelow(shapely.clip_by_rect(base, -_FAR, blank.rib_thickness, blank.width + _FAR, hi))
+    hi = blank.thickness + CUT_REACH_MM
+    above_rib = AreaBelow(shapely.clip_by_rect(base, -CUT_REACH_MM, blank.rib_thickness, blank.width + CUT_REACH_MM, hi))
     area = base.area - (above_rib(upper) - above_rib(lower))
     if part2 is not None and part2.any():
         area = np.where(part2, base.area - (below(upper) - below(lower)), area)

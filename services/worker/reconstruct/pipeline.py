@@ -212,32 +212,33 @@ def _png(image: np.ndarray, level: int) -> bytes:
     return buf.tobytes()
 
 
-def build_report(rec: Reconstruction, info: PhotoInfo | None, timings: dict[str, float]) -> dict:
-    b, lay = rec.blank, rec.layout
-    mesh = dict(rec.mesh_info)
-    mesh["analytic_volume_mm3"] = rec.analytic_volume_mm3
-    mesh["volume_rel_diff"] = abs(mesh["volume_mm3"] - rec.analytic_volume_mm3) / rec.analytic_volume_mm3
-    report = {
-        "blank": b.model_dump(mode="json"),
+def build_report(blank: BlankSpec, p: Plan, n_points: int, mesh_info: dict, analytic_volume: float,
+                 info: PhotoInfo | None, timings: dict[str, float], warnings: list[str]) -> dict:
+    """report.json: what was reconstructed, how well, and how long each stage took."""
+    lay = p.layout
+    mesh = dict(mesh_info)
+    mesh["analytic_volume_mm3"] = analytic_volume
+    mesh["volume_rel_diff"] = abs(mesh["volume_mm3"] - analytic_volume) / analytic_volume
+    return {
+        "blank": blank.model_dump(mode="json"),
         "px_per_mm": lay.px_per_mm,
         "photo": None if info is None else {
             "width": info.width, "height": info.height, "format": info.format,
             "exif_orientation": info.exif_orientation,
         },
-        "photo_px_per_mm": round(rec.photo_px_per_mm, 3),
+        "photo_px_per_mm": round(p.photo_px_per_mm, 3),
         "rectified": {
             "px_per_mm": lay.px_per_mm, "margin_mm": lay.margin_mm, "size": list(lay.size),
             "pixel_to_blade": "x = (j + 0.5)/k - margin, y = width + margin - (i + 0.5)/k",
         },
-        "homography": np.round(rec.homography, 12).tolist(),
-        "curves": {"s": rec.curves.step, "points": len(rec.curves.x), "used": list(b.cut.curves)},
-        "point_cloud": {"points": len(rec.points)},
+        "homography": np.round(p.homography, 12).tolist(),
+        "curves": {"s": p.curves.step, "points": len(p.curves.x), "used": list(blank.cut.curves)},
+        "point_cloud": {"points": int(n_points)},
         "mesh": mesh,
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
-        "warnings": list(rec.warnings),
+        "warnings": list(warnings),
         "outputs": list(OUTPUT_FILES),
     }
-    return report
 
 
 def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: BlankSpec,
@@ -287,14 +288,11 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
             f"the photo's EXIF orientation is {info.exif_orientation}: a viewer shows it rotated or "
             "flipped, but annotations are read in stored-pixel coordinates"
         )
-    rec = Reconstruction(blank, p.homography, p.corners_px, p.photo_px_per_mm, p.layout,
-                         np.empty((0, 0, 3), np.uint8), np.empty((0, 0, 3), np.uint8), p.curves,
-                         points, key, info_mesh, volume, timings, warnings)
     with staged_outputs(Path(outdir)) as stage:
         with _timed(timings, "write"):
             for name, blob in blobs.items():
                 (stage / name).write_bytes(blob)
         timings["total"] = time.perf_counter() - t_start
-        report = build_report(rec, info, timings)
+        report = build_report(blank, p, len(points), info_mesh, volume, info, timings, warnings)
         (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     return report

@@ -31,7 +31,7 @@ from shared.schemas.blank import BlankSpec, Cut
 
 DEFAULT_POINT_SPACING_MM = 0.05
 DEFAULT_HANDLE_PITCH_MM = 0.5
-_FAR = 1.0  # mm: how far cut regions reach past the blade, so no cut face is flush with one
+CUT_REACH_MM = 1.0  # mm: how far cut regions reach past the blade, so no cut face is flush with one
 
 
 def blade_section(blank: BlankSpec) -> Polygon:
@@ -67,9 +67,9 @@ def section_regions(blank: BlankSpec, x: np.ndarray, upper: np.ndarray | None,
     """
     base = blade_section(blank)
     t = blank.thickness
-    lo_z, hi_z = -_FAR, t + _FAR
+    lo_z, hi_z = -CUT_REACH_MM, t + CUT_REACH_MM
     if blank.cut is Cut.edge:
-        keep = shapely.box(-_FAR, lo_z, upper, hi_z)
+        keep = shapely.box(-CUT_REACH_MM, lo_z, upper, hi_z)
         return shapely.intersection(base, keep), x
     if blank.cut is Cut.double_edge:
         keep = shapely.box(lower, lo_z, upper, hi_z)
