@@ -28,7 +28,8 @@ COVERAGE_MIN = 0.97
 VOLUME_TOL = 0.05
 INSIDE_EXTRA_MM = 0.05
 RASTER_MM = 0.02  # coverage raster pitch
-SAMPLE_MM = 0.1  # spacing of the points checked along each extruded segment
+SAMPLE_MM = 0.1
+TIE_MM = 1e-4  # sections just below and above mid-layer  # spacing of the points checked along each extruded segment
 TEMP_TOL_C = 5.0
 NOT_PART = ("skirt", "brim", "wipe", "purge", "prime")
 
@@ -148,16 +149,22 @@ def check_gcode(
     z_round = np.round(b[:, 2], 3)
     zs = np.unique(z_round)
     heights = np.diff(np.concatenate([[0.0], zs]))
-    secs = sections(oriented, zs - heights / 2)
-    dx, dy = _layer_offset(secs, a[:, :2], b[:, :2], z_round, zs)
-    secs = [shapely.affinity.translate(sec, dx, dy) for sec in secs]
+    # A layer whose middle lies on a flat face (a track's floor) may be sampled on either side
+    # of it by a slicer: paths may lie in either section, and must cover the smaller one.
+    mid = zs - heights / 2
+    below, above = sections(oriented, mid - TIE_MM), sections(oriented, mid + TIE_MM)
+    wide = [lo.union(hi) for lo, hi in zip(below, above, strict=True)]
+    narrow = [lo.intersection(hi) for lo, hi in zip(below, above, strict=True)]
+    dx, dy = _layer_offset(wide, a[:, :2], b[:, :2], z_round, zs)
+    secs = [shapely.affinity.translate(sec, dx, dy) for sec in wide]
+    cores = [shapely.affinity.translate(sec, dx, dy) for sec in narrow]
     stats["placement_x_mm"], stats["placement_y_mm"] = float(dx), float(dy)
     tol = profile.line_width_mm / 2 + INSIDE_EXTRA_MM
     layers: list[LayerCheck] = []
-    for li, (z, h, sec) in enumerate(zip(zs, heights, secs, strict=True)):
+    for li, (z, h, sec, core) in enumerate(zip(zs, heights, secs, cores, strict=True)):
         sel = z_round == z
         width = vol[sel] / np.maximum(length[sel] * h, 1e-9)
-        layers.append(_check_layer(li, float(z), float(h), sec, a[sel, :2], b[sel, :2], width, tol))
+        layers.append(_check_layer(li, float(z), float(h), sec, core, a[sel, :2], b[sel, :2], width, tol))
 
     outside = sum(lc.outside_points for lc in layers)
     worst = max(layers, key=lambda lc: lc.max_outside_mm)
@@ -231,6 +238,7 @@ def _check_layer(
     z: float,
     h: float,
     sec,
+    core,
     a: np.ndarray,
     b: np.ndarray,
     width: np.ndarray,
@@ -253,7 +261,8 @@ def _check_layer(
     if outside:
         far = shapely.points(samples[~inside])
         max_out = float(shapely.distance(sec, far).max())
-    return LayerCheck(index, z, h, outside, max_out, _coverage(sec, a, b, width))
+    cov = _coverage(core, a, b, width) if not core.is_empty else 0.0
+    return LayerCheck(index, z, h, outside, max_out, cov)
 
 
 def _coverage(sec, a: np.ndarray, b: np.ndarray, width: np.ndarray) -> float:

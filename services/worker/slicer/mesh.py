@@ -60,7 +60,16 @@ def validate_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Tr
         raise UserError(f"{name}: the mesh has no triangles")
     if float(np.ptp(mesh.vertices, axis=0).min()) <= 1e-6:
         raise UserError(f"{name}: the mesh is flat (no volume)")
-    if not mesh.is_watertight or not mesh.is_winding_consistent:
+    f = mesh.faces
+    collapsed = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if np.any(collapsed):  # a face with a repeated vertex covers nothing and bounds nothing
+        mesh = mesh.copy()
+        mesh.update_faces(~collapsed)
+    if not mesh.is_watertight and is_closed_surface(mesh):
+        # e.g. a float32 STL where two nearly coincident vertices became one: an edge with four
+        # faces. Every edge is still matched by its reverse, so sections are closed: slice as is.
+        warnings.append(f"{name}: the mesh has non-manifold edges but is closed; sliced as is")
+    elif not mesh.is_watertight or not mesh.is_winding_consistent:
         mesh = mesh.copy()
         mesh.update_faces(mesh.nondegenerate_faces())
         mesh.update_faces(mesh.unique_faces())
@@ -81,6 +90,14 @@ def validate_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Tr
     if mesh.volume <= 1e-6:
         raise UserError(f"{name}: the mesh encloses no volume")
     return mesh, tuple(warnings)
+
+
+def is_closed_surface(mesh: trimesh.Trimesh) -> bool:
+    """Every directed edge a→b is matched by as many b→a: no boundary, consistent winding."""
+    e = mesh.edges  # (3m, 2) directed
+    sign = np.where(e[:, 0] < e[:, 1], 1, -1)
+    _, inverse = np.unique(np.sort(e, axis=1), axis=0, return_inverse=True)
+    return bool(np.all(np.bincount(inverse.ravel(), weights=sign) == 0))
 
 
 def largest_face_normal(mesh: trimesh.Trimesh) -> np.ndarray:
