@@ -84,12 +84,11 @@ class Child:
 
     def kill9(self) -> None:
         """What a crash does: SIGKILL to the whole process group, no chance to clean up."""
-        if self.alive():
-            try:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self.proc.wait(10)
+        try:  # the whole group, even when its leader is gone (e.g. Celery's pool processes)
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        self.proc.wait(10)
 
     def stop(self, timeout_s: float = 15.0) -> int | None:
         if self.alive():
@@ -142,12 +141,22 @@ class Children:
     def logs(self) -> str:
         return "\n".join(c.log_tail() for c in self.items)
 
-    def stop_all(self) -> None:
-        for c in reversed(self.items):
+    def stop_all(self, timeout_s: float = 5.0) -> None:
+        """SIGTERM to every child at once, then SIGKILL to whatever is left after ``timeout_s``."""
+        for c in self.items:
+            if c.alive():
+                try:
+                    os.killpg(c.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for c in self.items:
             try:
-                c.stop(timeout_s=5.0)
-            finally:
-                c.close()
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for c in self.items:
+            c.close()  # SIGKILL to the group if anything is still there
 
 
 def create_token(env: dict[str, str], role: str, name: str) -> str:

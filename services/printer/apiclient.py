@@ -139,11 +139,12 @@ class PrinterApi:
         )
         return r.json() if r.content else {}
 
-    def download(self, url: str, dest: Path) -> int:
+    def download(self, url: str, dest: Path, *, retries: int | None = None) -> int:
         """Stream ``url`` (the job's G-code) to ``dest`` atomically; the number of bytes written."""
         dest = Path(dest)
         dest.parent.mkdir(parents=True, exist_ok=True)
-        for attempt in range(self.retries + 1):
+        retries = self.retries if retries is None else retries
+        for attempt in range(retries + 1):
             fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".part")
             try:
                 with os.fdopen(fd, "wb") as f, self._http.stream("GET", url) as r:
@@ -162,7 +163,7 @@ class PrinterApi:
                 return n
             except (httpx.TransportError, httpx.HTTPStatusError) as e:
                 Path(tmp).unlink(missing_ok=True)
-                if attempt >= self.retries:
+                if attempt >= retries:
                     raise ApiUnavailable(f"GET {url}: {_describe(e)}") from e
                 self._sleep(self.backoff.delay(attempt))
             except BaseException:

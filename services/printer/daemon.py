@@ -426,8 +426,13 @@ class PrinterDaemon:
         self._print = _Print(job_id=job_id, gcode=gcode, started=started)
         log.info("claimed job %s", job_id)
         try:
-            size = self.api.download(claim.gcode_url, gcode)
-        except (ApiUnavailable, ApiRejected) as e:
+            # a few seconds of retries (below the API's staleness limit): the API may be restarting
+            size = self.api.download(claim.gcode_url, gcode, retries=5)
+        except ApiUnavailable as e:
+            # nothing was printed and the cause is transient: interrupted (retryable), not failed
+            self._finish(PrintResult(result="interrupted", reason=f"could not fetch the G-code: {e}", elapsed_s=0.0))
+            return
+        except ApiRejected as e:
             self._finish(PrintResult(result="failed", reason=f"could not fetch the G-code: {e}", elapsed_s=0.0))
             return
         if size == 0:

@@ -147,7 +147,7 @@ def farm(request, tmp_path, pg_url, redis_db_url):
         KEYPRINT_DATA_DIR=str(data_dir),
         KEYPRINT_DATABASE_URL=pg_url,
         KEYPRINT_BROKER_URL=redis_db_url,
-        KEYPRINT_BROKER_VISIBILITY_TIMEOUT_S="4",  # a dead worker's task comes back after 4 s
+        KEYPRINT_BROKER_VISIBILITY_TIMEOUT_S="10",  # > a stage; a dead worker's task returns after 10 s
         KEYPRINT_PRINTER_STALE_S="3",
         PYTHONPATH=str(REPO),
     )
