@@ -27,6 +27,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
 from services.worker.reconstruct.curves import RefinedCurves
+from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
 
 DEFAULT_POINT_SPACING_MM = 0.05
@@ -34,12 +35,20 @@ DEFAULT_HANDLE_PITCH_MM = 0.5
 CUT_REACH_MM = 1.0  # mm: how far cut regions reach past the blade, so no cut face is flush with one
 
 
+class InvalidProfile(UserError):
+    pass
+
+
 def blade_section(blank: BlankSpec) -> Polygon:
-    """The uncut blade's cross-section in (y, z) mm: the profile, or the w x t rectangle; CCW."""
+    """The uncut blade's cross-section in (y, z) mm: the profile, or the w x t rectangle; CCW.
+
+    A profile that is not a simple polygon (its edges cross) has no inside to extrude: refused.
+    """
     if blank.profile:
-        poly = shapely.make_valid(Polygon(blank.profile))
-        if poly.geom_type != "Polygon":  # a self-touching profile: keep its largest piece
-            poly = max(shapely.get_parts(poly), key=lambda g: g.area if g.geom_type == "Polygon" else 0)
+        poly = Polygon(blank.profile)
+        if not poly.is_valid or poly.area <= 0:
+            reason = "zero area" if poly.is_valid else shapely.is_valid_reason(poly)
+            raise InvalidProfile(f"blank {blank.name!r}: the profile is not a simple polygon ({reason})")
     else:
         poly = shapely.box(0.0, 0.0, blank.width, blank.thickness)
     return orient(poly, 1.0)

@@ -136,3 +136,11 @@ def test_ply_is_binary_and_readable(tmp_path):
     (tmp_path / "p.ply").write_bytes(data)
     cloud = trimesh.load(tmp_path / "p.ply")
     np.testing.assert_array_equal(np.asarray(cloud.vertices, np.float32), pts)
+
+
+def test_a_self_intersecting_profile_is_refused():
+    from services.worker.reconstruct.sections import InvalidProfile
+
+    bow_tie = track_blank(profile=[(0, 0), (8, 2), (8, 0), (0, 2)])
+    with pytest.raises(InvalidProfile, match="the profile is not a simple polygon \\(Self-intersection"):
+        blade_section(bow_tie)
