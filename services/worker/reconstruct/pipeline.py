@@ -31,6 +31,7 @@ from shared.files import staged_outputs
 from shared.schemas.annotations import Annotations
 from shared.schemas.blank import BlankSpec
 
+MAX_CLOUD_POINTS = 30_000_000  # ~360 MB of float32: beyond it the options ask for too fine a cloud
 OUTPUT_FILES = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
 
 
@@ -147,6 +148,14 @@ def plan(annotations: Annotations, blank: BlankSpec, photo_size: tuple[int, int]
         for n, v in clicks.items():
             if v is not None and n not in blank.cut.curves:
                 warnings.append(f"curves.{n} ignored: a {blank.cut.value} cut uses only {', '.join(blank.cut.curves)}")
+    sections = len(curves.x) + 1 + blank.handle.length / options.handle_pitch_mm
+    perimeter = 2 * (max(blank.width, blank.handle.width) + 2 * blank.thickness)
+    estimate = sections * perimeter / options.point_spacing_mm
+    if estimate > MAX_CLOUD_POINTS:
+        raise UserError(
+            f"the point cloud would have about {estimate / 1e6:.0f} million points (limit "
+            f"{MAX_CLOUD_POINTS / 1e6:.0f} million): use a coarser step_mm or point_spacing_mm"
+        )
     k = options.px_per_mm if options.px_per_mm is not None else rectify_mod.auto_px_per_mm(photo_k)
     layout = rectify_mod.make_layout(blank.length, blank.width, k, options.margin_mm)
     return Plan(t, quad, photo_k, layout, clicks, curves, warnings)

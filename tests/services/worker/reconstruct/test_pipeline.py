@@ -157,3 +157,27 @@ def test_options_are_validated():
         ReconstructOptions(step_mm=0)
     with pytest.raises(UserError, match="px_per_mm must be a positive number"):
         ReconstructOptions(px_per_mm=-1)
+
+
+def test_too_fine_a_cloud_is_refused_before_it_is_built(blanks):
+    blank = blanks["TRK-A"]
+    d = draw_photo(blank)
+    with pytest.raises(UserError, match="would have about \\d+ million points"):
+        reconstruct(d.image, d.annotations, blank, ReconstructOptions(step_mm=0.001, point_spacing_mm=0.005))
+
+
+def test_exif_orientation_is_reported(tmp_path, blanks):
+    import io
+
+    from PIL import Image
+
+    blank = blanks["KW1"]
+    d = draw_photo(blank)
+    exif = Image.Exif()
+    exif[0x0112] = 8
+    buf = io.BytesIO()
+    Image.fromarray(d.image[:, :, ::-1]).save(buf, "JPEG", exif=exif, quality=95)
+    report = reconstruct_to_dir(buf.getvalue(), d.annotations, blank, tmp_path)
+    assert report["photo"]["exif_orientation"] == 8
+    assert any("EXIF orientation is 8" in w for w in report["warnings"])
+    assert report["mesh"]["watertight"]  # the stored pixels were used, unrotated
