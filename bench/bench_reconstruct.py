@@ -46,9 +46,9 @@ def _verdict(ok: bool) -> str:
 
 def run_case(case: SynthCase, blank, work: Path) -> dict:
     d = work / case.name
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     syn = synthesize(blank, case.seed, case.size, tilt_deg=case.tilt_deg, click_sigma=case.click_sigma)
-    synth_s = time.perf_counter() - t0
+    synth_s, synth_cpu = time.perf_counter() - t0, time.process_time() - c0
     d.mkdir(parents=True)
     photo = d / "photo.jpg"
     photo.write_bytes(syn.jpeg)
@@ -75,6 +75,7 @@ def run_case(case: SynthCase, blank, work: Path) -> dict:
         "seconds": seconds,
         "decode_s": statistics.median(decode),
         "synth_s": synth_s,
+        "synth_cpu_s": synth_cpu,
         "outputs": sorted(p.name for p in out.iterdir()),
     }
 
@@ -140,7 +141,8 @@ def main() -> int:
         f"| all outputs written | {'yes' if complete else 'no'} | every case | {_verdict(complete)} |",
         f"| reconstruct, 12 MP, all outputs written (median of {len(big)}) | {t_med:.2f} s | <= {TIME_TARGET_S} s | {_verdict(t_med <= TIME_TARGET_S)} |",
         f"| ... relative to decoding the same JPEG (median {d_med * 1000:.0f} ms) | {ratio:.1f}x | <= {DECODE_RATIO_TARGET:g}x | {_verdict(ratio <= DECODE_RATIO_TARGET)} |",
-        f"| making one 12 MP synthetic photo (`synthesize`, median) | {statistics.median(r['synth_s'] for r in big):.2f} s | about 1-2 s | - |",
+        f"| making one 12 MP synthetic photo (`synthesize`, median wall / CPU time of both cores) | "
+        f"{statistics.median(r['synth_s'] for r in big):.2f} s / {statistics.median(r['synth_cpu_s'] for r in big):.2f} s | about 1-2 s | - |",
     ]
     print("\n".join(lines))
     return 0

@@ -55,8 +55,8 @@ def table_texture(size: tuple[int, int], rng: np.random.Generator) -> np.ndarray
         c2 = c1 * rng.uniform(0.5, 0.8)
         weave = 1 + 0.05 * np.sin(xx * 1.7) * np.sin(yy * 1.7)
         img = np.where(c[..., None], c1, c2) * weave[..., None]
-    img = cv2.resize(img.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
-    return np.clip(img, 0, 1)
+    # clip before scaling up: linear interpolation stays inside [0, 1] (and is 16x cheaper)
+    return cv2.resize(np.clip(img, 0, 1).astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
 
 
 def _metal(rng) -> tuple[float, float, float]:
