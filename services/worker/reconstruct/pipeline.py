@@ -142,6 +142,7 @@ def plan(annotations: Annotations, blank: BlankSpec, photo_size: tuple[int, int]
                    if not (-0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5)]
         if outside:
             warnings.append(f"corner{'s' if len(outside) > 1 else ''} {', '.join(outside)} outside the photo")
+    sections_mod.blade_section(blank)  # a broken profile is bad input: refuse it here, not later
     clicks = _clicks(annotations)
     with _timed(timings, "curves"):
         curves = curves_mod.extract_curves(t, clicks, blank, options.step_mm, options.outside_tolerance_mm)
