@@ -69,6 +69,7 @@ def test_a_pin_tumbler_key_photographed_at_12_mp(cli_env, tmp_path: Path):
     check_model(truth, report, out)
 
 
+@pytest.mark.slow  # two keyprint processes, each opening the database: about 5 s of CPU
 def test_a_double_edge_key_photographed_at_2_mp(cli_env, tmp_path: Path):
     truth, report, out = photograph_and_reconstruct(cli_env, tmp_path, "DBL-A", 23, "1600x1200", 15)
     assert set(truth["curves"]) == {"lower", "upper"}
