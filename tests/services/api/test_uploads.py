@@ -34,11 +34,11 @@ def png(width: int, height: int) -> bytes:
         (b"\xff\xd8\xff\xe0" + b"\x00" * 200, 415, "photo"),  # a JPEG header and nothing after
     ],
 )
-def test_not_an_image(api, synthetic, photo, status, words):
-    r = submit(api, synthetic, photo=photo)
+def test_not_an_image(sqlite_api, synthetic, photo, status, words):
+    r = submit(sqlite_api, synthetic, photo=photo)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
-    assert_nothing_left(api)
+    assert_nothing_left(sqlite_api)
 
 
 @pytest.mark.parametrize(
@@ -53,10 +53,19 @@ def test_not_an_image(api, synthetic, photo, status, words):
         ({"blank": "TRK-A", "colour": "red"}, 422, "colour"),
     ],
 )
-def test_bad_annotations(api, synthetic, annotations, status, words):
-    r = submit(api, synthetic, annotations=annotations)
+def test_bad_annotations(sqlite_api, synthetic, annotations, status, words):
+    r = submit(sqlite_api, synthetic, annotations=annotations)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
+    assert_nothing_left(sqlite_api)
+
+
+def test_bad_uploads_leave_nothing_on_either_database(api, synthetic):
+    assert submit(api, synthetic, photo=b"GIF89a? no").status_code == 415
+    assert submit(api, synthetic, annotations={"blank": "NOPE-9"}).status_code == 404
+    bad = json.loads(json.dumps(synthetic.annotations))
+    bad["corners"]["P"] = [-5.0, 1.0]
+    assert submit(api, synthetic, annotations=bad).status_code == 422
     assert_nothing_left(api)
 
 
