@@ -46,10 +46,14 @@ def layer_slowdown(layer: Layer, profile: PrinterProfile) -> float:
     if profile.min_layer_time_s <= 0 or not layer.paths:
         return 1.0
     first = layer.index == 0
-    t_print = 0.0
-    for p in layer.paths:
-        d = np.diff(p.points, axis=0)
-        t_print += float(np.sqrt((d * d).sum(axis=1)).sum()) / _feed(profile, p.kind, first)
+    pts = np.concatenate([p.points for p in layer.paths])
+    counts = np.array([len(p.points) for p in layer.paths])
+    feeds = np.array([_feed(profile, p.kind, first) for p in layer.paths])
+    seg = np.sqrt((np.diff(pts, axis=0) ** 2).sum(axis=1))
+    last = np.cumsum(counts)[:-1] - 1  # the jump from one path's end to the next one's start
+    seg[last] = 0.0
+    owner = np.repeat(np.arange(len(counts)), counts)[1:]
+    t_print = float(np.sum(seg / feeds[owner]))
     if t_print <= 0 or t_print >= profile.min_layer_time_s:
         return 1.0
     return t_print / profile.min_layer_time_s

@@ -16,6 +16,7 @@ from enum import StrEnum
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
@@ -115,28 +116,103 @@ def scan_segments(
 def order_segments(segs: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Segments (k, 2, 2) reordered and flipped greedily, each starting nearest the last end.
 
-    Returns the ordered segments and the final position. O(k²) vectorised: fine for a key's few
-    hundred lines per layer.
+    Returns the ordered segments and the final position. A k-d tree of the 2k endpoints answers
+    "nearest unused end" by asking for a few neighbours and widening only when all are used.
     """
     k = len(segs)
     if k == 0:
         return segs, start
-    out = np.empty_like(segs)
+    if k <= 16:
+        return _order_small(segs, start)
+    ends = segs.reshape(-1, 2)  # endpoint 2i is segment i's start, 2i+1 its end
+    tree = cKDTree(ends)
     used = np.zeros(k, dtype=bool)
-    a, b = segs[:, 0], segs[:, 1]
+    out = np.empty_like(segs)
     pos = np.asarray(start, dtype=float)
     for i in range(k):
-        da = np.einsum("ij,ij->i", a - pos, a - pos)
-        db = np.einsum("ij,ij->i", b - pos, b - pos)
-        da[used] = np.inf
-        db[used] = np.inf
-        ja, jb = int(np.argmin(da)), int(np.argmin(db))
-        if da[ja] <= db[jb]:
-            out[i] = segs[ja]
-            used[ja] = True
-        else:
-            out[i] = segs[jb, ::-1]
-            used[jb] = True
+        n = 8
+        while True:
+            _, idx = tree.query(pos, k=min(n, 2 * k))
+            idx = np.atleast_1d(idx)
+            free = idx[~used[idx // 2]]
+            if len(free) or n >= 2 * k:
+                break
+            n *= 4
+        j = int(free[0])
+        seg = j // 2
+        out[i] = segs[seg] if j % 2 == 0 else segs[seg, ::-1]
+        used[seg] = True
+        pos = out[i, 1]
+    return out, pos
+
+
+def order_scanlines(
+    segs: np.ndarray, angle_deg: float, spacing: float, start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same greedy order as ``order_segments`` for scanline segments, found line by line.
+
+    Segments lie on lines ``spacing`` mm apart, so the nearest unused end is searched on the
+    lines within r of the current one, doubling r until the best distance found is shorter than
+    any line further out could give: exact, and a few Python steps per segment.
+    """
+    k = len(segs)
+    if k <= 16:
+        return order_segments(segs, start)
+    a = np.deg2rad(angle_deg)
+    v = -segs[:, 0, 0] * np.sin(a) + segs[:, 0, 1] * np.cos(a)
+    line = np.round((v - v.min()) / spacing).astype(int)
+    n_lines = int(line.max()) + 1
+    by_line: list[list[int]] = [[] for _ in range(n_lines)]
+    for i, li in enumerate(line.tolist()):
+        by_line[li].append(i)
+    p = segs.reshape(k, 4).tolist()  # x0, y0, x1, y1
+    pos = [float(start[0]), float(start[1])]
+    v0 = -pos[0] * np.sin(a) + pos[1] * np.cos(a)
+    cur = int(np.clip(np.round((v0 - v.min()) / spacing), 0, n_lines - 1))
+    order: list[tuple[int, bool]] = []
+    left = k
+    while left:
+        r = 1
+        while True:
+            best, best_d, flip = -1, float("inf"), False
+            for li in range(max(0, cur - r), min(n_lines, cur + r + 1)):
+                for i in by_line[li]:
+                    x0, y0, x1, y1 = p[i]
+                    d0 = (x0 - pos[0]) ** 2 + (y0 - pos[1]) ** 2
+                    d1 = (x1 - pos[0]) ** 2 + (y1 - pos[1]) ** 2
+                    if d0 < best_d:
+                        best, best_d, flip = i, d0, False
+                    if d1 < best_d:
+                        best, best_d, flip = i, d1, True
+            covers_all = cur - r <= 0 and cur + r >= n_lines - 1
+            if covers_all or (best >= 0 and best_d <= (r * spacing) ** 2):
+                break
+            r *= 2
+        by_line[line[best]].remove(best)
+        order.append((best, flip))
+        x0, y0, x1, y1 = p[best]
+        pos = [x0, y0] if flip else [x1, y1]
+        cur = int(line[best])
+        left -= 1
+    idx = np.array([i for i, _ in order])
+    flips = np.array([f for _, f in order])
+    out = segs[idx].copy()
+    out[flips] = out[flips][:, ::-1]
+    return out, np.array(pos)
+
+
+def _order_small(segs: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    k = len(segs)
+    out = np.empty_like(segs)
+    used = np.zeros(k, dtype=bool)
+    pos = np.asarray(start, dtype=float)
+    for i in range(k):
+        d = np.linalg.norm(segs - pos, axis=2)  # (k, 2)
+        d[used] = np.inf
+        j = int(np.argmin(d))
+        seg, end = divmod(j, 2)
+        out[i] = segs[seg] if end == 0 else segs[seg, ::-1]
+        used[seg] = True
         pos = out[i, 1]
     return out, pos
 
@@ -167,18 +243,22 @@ def plan_island(island: Polygon, w: float, perimeters: int) -> IslandPlan:
     inner = shapely.make_valid(inner) if not inner.is_empty else inner
     gaps = []
     if loops:
-        covered = shapely.union_all(shapely.buffer([shapely.LineString(r) for _, r in loops], w / 2))
+        covered = shapely.union_all(
+            shapely.buffer([shapely.LineString(r) for _, r in loops], w / 2, quad_segs=2)
+        )
         left = island.difference(covered)
         if not inner.is_empty:
             left = left.difference(inner)
     else:
         left = island
     eps = 0.1 * w
-    left = left.buffer(-eps, **MITRE).buffer(eps, **MITRE)
-    for g in polygons(left):
-        if g.area < 0.3 * w * w:
+    min_area = 0.3 * w * w
+    for piece in polygons(left):
+        if piece.area < min_area:  # slivers along the loops: numerical, nothing to fill
             continue
-        gaps.append(_gap_fill(g, w))
+        for g in polygons(piece.buffer(-eps, **MITRE).buffer(eps, **MITRE)):
+            if g.area >= min_area:
+                gaps.append(_gap_fill(g, w))
     return IslandPlan(loops, [gp for gp in gaps if len(gp[0])], inner)
 
 
@@ -254,10 +334,11 @@ def plan_layer(
             sparse = plan.inner.intersection(sparse_mask)
             solid = plan.inner.difference(sparse_mask)
         segs = scan_segments(solid, fill.angle_deg, w, shrink=-fill.overlap * w)
-        ordered, pos = order_segments(segs, pos)
+        ordered, pos = order_scanlines(segs, fill.angle_deg, w, pos)
         paths.extend(ToolPath(s, Kind.solid_infill, w) for s in ordered)
         if sparse is not None and not sparse.is_empty:
-            segs = scan_segments(sparse, fill.angle_deg, w / fill.infill_density, shrink=-fill.overlap * w)
-            ordered, pos = order_segments(segs, pos)
+            spacing = w / fill.infill_density
+            segs = scan_segments(sparse, fill.angle_deg, spacing, shrink=-fill.overlap * w)
+            ordered, pos = order_scanlines(segs, fill.angle_deg, spacing, pos)
             paths.extend(ToolPath(s, Kind.sparse_infill, w) for s in ordered)
     return paths, pos
