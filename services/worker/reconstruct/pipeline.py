@@ -162,20 +162,20 @@ def plan(annotations: Annotations, blank: BlankSpec, photo_size: tuple[int, int]
     return Plan(t, quad, photo_k, layout, clicks, curves, warnings)
 
 
-def render_images(image: np.ndarray, p: Plan, blank: BlankSpec, options: ReconstructOptions,
-                  timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
-    """rectified (rows, cols, 3) and overlay (h', w', 3) uint8 BGR."""
-    with _timed(timings, "rectify"):
-        rectified = rectify_mod.rectify(image, p.homography, p.layout)
-    with _timed(timings, "overlay"):
-        t_inv = np.linalg.inv(p.homography)
-        refined_px = {
-            n: hg.apply_homography(t_inv, np.column_stack([p.curves.x, getattr(p.curves, n)]))
-            for n in blank.cut.curves
-        }
-        shown = {n: v for n, v in p.clicks.items() if v is not None}
-        overlay = overlay_mod.draw_overlay(image, p.corners_px, shown, refined_px, options.overlay_max_side)
-    return rectified, overlay
+def render_rectified(image: np.ndarray, p: Plan) -> np.ndarray:
+    """(rows, cols, 3) uint8 BGR: the photo in the blade frame."""
+    return rectify_mod.rectify(image, p.homography, p.layout)
+
+
+def render_overlay(image: np.ndarray, p: Plan, blank: BlankSpec, options: ReconstructOptions) -> np.ndarray:
+    """(h', w', 3) uint8 BGR: the shrunk photo with corners, clicks and the refined curves."""
+    t_inv = np.linalg.inv(p.homography)
+    refined_px = {
+        n: hg.apply_homography(t_inv, np.column_stack([p.curves.x, getattr(p.curves, n)]))
+        for n in blank.cut.curves
+    }
+    shown = {n: v for n, v in p.clicks.items() if v is not None}
+    return overlay_mod.draw_overlay(image, p.corners_px, shown, refined_px, options.overlay_max_side)
 
 
 def build_solid(p: Plan, blank: BlankSpec, options: ReconstructOptions, timings: dict[str, float]
@@ -203,7 +203,10 @@ def reconstruct(image: np.ndarray, annotations: Annotations, blank: BlankSpec,
     opt = options or ReconstructOptions()
     timings: dict[str, float] = {}
     p = plan(annotations, blank, (image.shape[1], image.shape[0]), opt, timings)
-    rectified, overlay = render_images(image, p, blank, opt, timings)
+    with _timed(timings, "rectify"):
+        rectified = render_rectified(image, p)
+    with _timed(timings, "overlay"):
+        overlay = render_overlay(image, p, blank, opt)
     points, key, info, volume, warnings = build_solid(p, blank, opt, timings)
     return Reconstruction(blank, p.homography, p.corners_px, p.photo_px_per_mm, p.layout, rectified,
                           overlay, p.curves, points, key, info, volume, timings, p.warnings + warnings)
@@ -257,9 +260,10 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
     overlay.png and report.json into ``outdir`` all together; returns the report.
 
     The photo's header is checked first, then the annotations; nothing is created in ``outdir``
-    unless every stage succeeded. The pixel work (decode → rectify → overlay → PNG) runs in a
-    second thread while this one builds the solid, which needs no pixels: both are mostly C code
-    that releases the GIL, so on two cores the run takes about the longer of the two.
+    unless every stage succeeded. The pixel work (decode, then the rectified image and the overlay
+    side by side, each encoded as PNG) runs in worker threads while this one builds the solid,
+    which needs no pixels: all of it is mostly C code that releases the GIL (libjpeg, OpenCV,
+    GEOS, manifold3d), so on two cores the stages overlap.
     """
     opt = options or ReconstructOptions()
     t_start = time.perf_counter()
@@ -268,18 +272,30 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
     with _timed(timings, "header"):
         info = photo_info(data, opt.max_megapixels)
     p = plan(annotations, blank, (info.width, info.height), opt, timings)
-    image_times: dict[str, float] = {}
+    rect_times: dict[str, float] = {}
+    overlay_times: dict[str, float] = {}
 
-    def pixel_work() -> dict[str, bytes]:
-        with _timed(image_times, "decode"):
+    def overlay_png(image: np.ndarray) -> bytes:
+        with _timed(overlay_times, "overlay"):
+            overlay = render_overlay(image, p, blank, opt)
+        with _timed(overlay_times, "encode_overlay_png"):
+            return _png(overlay, opt.png_compression)
+
+    def pixel_work(pool: ThreadPoolExecutor) -> dict[str, bytes]:
+        with _timed(rect_times, "decode"):
             image = decode_photo(data, info)
-        rectified, overlay = render_images(image, p, blank, opt, image_times)
-        with _timed(image_times, "encode_png"):
-            return {"rectified.png": _png(rectified, opt.png_compression),
-                    "overlay.png": _png(overlay, opt.png_compression)}
+        overlay = pool.submit(overlay_png, image)  # on the second core, beside the rectification
+        try:
+            with _timed(rect_times, "rectify"):
+                rectified = render_rectified(image, p)
+            with _timed(rect_times, "encode_rectified_png"):
+                rect_png = _png(rectified, opt.png_compression)
+        finally:
+            overlay_bytes = overlay.result()
+        return {"rectified.png": rect_png, "overlay.png": overlay_bytes}
 
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="keyprint-pixels") as pool:
-        pixels = pool.submit(pixel_work)
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="keyprint-pixels") as pool:
+        pixels = pool.submit(pixel_work, pool)
         try:
             points, key, info_mesh, volume, more = build_solid(p, blank, opt, timings)
             with _timed(timings, "encode_solid"):
@@ -291,7 +307,8 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
         finally:
             images = pixels.result()  # a photo error (corrupt pixels) is raised here
     blobs.update(images)
-    timings.update(image_times)
+    timings.update(rect_times)
+    timings.update(overlay_times)
     warnings = p.warnings + more
     if info.exif_orientation != 1:
         warnings.append(

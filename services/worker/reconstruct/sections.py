@@ -30,7 +30,7 @@ from services.worker.reconstruct.curves import RefinedCurves
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
 
-DEFAULT_POINT_SPACING_MM = 0.05
+DEFAULT_POINT_SPACING_MM = 0.1
 DEFAULT_HANDLE_PITCH_MM = 0.5
 CUT_REACH_MM = 1.0  # mm: how far cut regions reach past the blade, so no cut face is flush with one
 
