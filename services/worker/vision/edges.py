@@ -71,6 +71,22 @@ class EdgeHits:
         """(n,) offset and strength of the strongest candidate per profile."""
         return self.offset[:, 0], self.strength[:, 0]
 
+    def facemost(self, face_sign: float, min_strength: float, rel: float = 0.35) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) offset and strength of the candidate furthest towards the key's face.
+
+        Beside a face edge the photo shows the key's side wall (under tilt) and its cast shadow,
+        both outside the face: so of the strong candidates (at least ``min_strength`` and ``rel``
+        of the profile's strongest) the face edge is the one furthest to the face side
+        (``face_sign`` +1: the face lies along +normal). NaN/0 where there is none.
+        """
+        st = self.strength
+        ok = (st >= min_strength) & (st >= rel * st[:, :1]) & np.isfinite(self.offset)
+        key = np.where(ok, face_sign * np.nan_to_num(self.offset), -np.inf)
+        j = np.argmax(key, axis=1)
+        rows = np.arange(len(st))
+        any_ok = ok.any(axis=1)
+        return np.where(any_ok, self.offset[rows, j], np.nan), np.where(any_ok, st[rows, j], 0.0)
+
 
 def find_edges(
     gray: np.ndarray,

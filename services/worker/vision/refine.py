@@ -26,20 +26,22 @@ from services.worker.vision.edges import (
     intersect,
     to_gray,
 )
-from shared.schemas.blank import BlankSpec
+from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
 LINE_OF = {"O": ("lower", "shoulder"), "P": ("lower", "tip"), "R": ("upper", "tip"), "Q": ("upper", "shoulder")}
-SEARCH_PX = (10.0, 4.0)  # half-range of the corner line search, first and second pass
-CURVE_SEARCH_PX = 7.0  # half-range of a curve point's search along its normal
+SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
+MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
+CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
 CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
+FACE_SNR = 4.0  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
 WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
 JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
 GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
-END_MM = 0.3  # next to the shoulder and the tip other edges interfere: extrapolate instead
-END_FIT_MM = 0.6  # ... linearly from this much of the curve inside
+END_MM = 0.3  # next to the shoulder and the tip other edges interfere: carry the offset on
 KINK_DEG = 20.0  # a click where the polyline turns more than this is a corner of the cut
+SHARPEN = False  # rebuilding corners from lines: off until it is shown to help on the benchmark
 ROUND_PX = 3.5  # blur rounds a corner over about this radius; the corner is rebuilt from lines
 
 
@@ -90,6 +92,10 @@ class CornerRefinement:
     lines: dict[str, LineReport] = field(default_factory=dict)
 
 
+# Which way (along each boundary line's profile normal) the face lies.
+FACE_SIDE = {"lower": +1.0, "upper": -1.0, "tip": -1.0, "shoulder": -1.0}
+
+
 def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge."""
     L, w = blank.length, blank.width
@@ -118,14 +124,12 @@ def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
-    hits = find_edges(gray, H, base, np.tile(nrm, (len(base), 1)), search_px / ppm, step, k=3, noise=noise)
-    n, k = hits.offset.shape
-    mm = base[:, None, :] + np.nan_to_num(hits.offset)[..., None] * nrm
-    px = apply_h(H, mm).reshape(-1, 2)
-    px[~np.isfinite(hits.offset.reshape(-1))] = np.nan
-    w = np.where(hits.strength > WEAK_SNR * hits.noise, hits.strength, 0.0).reshape(-1)
-    pid = np.repeat(np.arange(n), k)
-    fit = fit_line(px, w, pid, tol=1.0, rng=rng)
+    hits = find_edges(gray, H, base, np.tile(nrm, (len(base), 1)), search_px / ppm, step, k=4, noise=noise)
+    off, st = hits.facemost(FACE_SIDE[name], WEAK_SNR * hits.noise)
+    n = len(off)
+    px = apply_h(H, base + np.nan_to_num(off)[:, None] * nrm)
+    px[~np.isfinite(off)] = np.nan
+    fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
     if fit is not None:
         fit.ok = fit.inliers >= 12 and fit.spread >= 0.25 * expected * ppm and fit.rms < 0.6
     return fit, hits.noise
@@ -157,7 +161,7 @@ def refine_corners(
             a, b = (fits[n] for n in LINE_OF[c])
             p = intersect(a.abc, b.abc) if (a and b and a.ok and b.ok) else None
             click = np.array(clicked[c])
-            if p is None or np.hypot(*(p - click)) > SEARCH_PX[0] * 1.5:
+            if p is None or np.hypot(*(p - click)) > MAX_CORNER_MOVE_PX:
                 nxt[c] = clicked[c]
             else:
                 nxt[c] = (float(p[0]), float(p[1]))
@@ -232,42 +236,61 @@ def _rolling_median(v: np.ndarray, r: int) -> np.ndarray:
     return np.nanmedian(win, axis=1)
 
 
-def snap_polyline(
-    gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, search_px: float = CURVE_SEARCH_PX
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Snap a polyline (n, 2) mm to the nearest strong edge along its normals.
+def face_side(blank: BlankSpec, name: str) -> float:
+    """+1 where the key's face lies on the +normal (+y) side of curve ``name``, else -1.
 
+    An edge cut's upper curve has the blade below it; a double-edge lower curve has it above; a
+    track's groove lies between its curves, so the face is below the lower and above the upper.
+    """
+    if blank.cut is Cut.track:
+        return -1.0 if name == "lower" else +1.0
+    return -1.0 if name == "upper" else +1.0
+
+
+def snap_polyline(
+    gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
+    search_px: float = CURVE_SEARCH_PX, length: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Snap a polyline (n, 2) mm to its face edge along the normals (``face``: see face_side).
+
+    Within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere:
+    there the offset from the polyline of the nearest snapped point is carried on.
     Returns the snapped points (m, 2) mm, a weak mask (m,), the SNR (m,), and the median SNR.
     """
     base, nrm = densify(poly_mm, CURVE_STEP_PX / ppm)
-    hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=3)
+    inside = base[:, 0] >= END_MM
+    if length is not None:
+        inside &= base[:, 0] <= length - END_MM
+    hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=4)
     off, st = hits.offset.copy(), hits.strength.copy()
     snr = st / hits.noise
-    best = np.nan_to_num(off[:, 0])
-    strong = snr[:, 0] >= WEAK_SNR
-    typical = float(np.median(st[strong, 0])) if strong.any() else 0.0
-    usable = (snr >= WEAK_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off)
+    fm_off, fm_st = hits.facemost(face, FACE_SNR * hits.noise)
+    best = np.nan_to_num(fm_off)
+    strong = fm_st >= FACE_SNR * hits.noise
+    typical = float(np.median(fm_st[strong])) if strong.any() else 0.0
+    inner = np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not a window-edge artefact
+    usable = (snr >= FACE_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off) & inner
     # Continuity: among usable candidates, take the one closest to the neighbours' consensus.
     r = 12  # samples either side (6 px): long enough to outvote clutter, short enough to bend
-    cons = _rolling_median(np.where(usable[:, 0], best, np.nan), r)
+    cons = _rolling_median(np.where(strong, best, np.nan), r)
     cons = np.where(np.isfinite(cons), cons, 0.0)
     dist = np.where(usable, np.abs(np.nan_to_num(off) - cons[:, None]), np.inf)
     pick = np.argmin(dist, axis=1)
     rows = np.arange(len(base))
     chosen = off[rows, pick]
-    ok = np.isfinite(dist[rows, pick]) & (dist[rows, pick] <= JUMP_PX / ppm)
+    ok = np.isfinite(dist[rows, pick]) & (dist[rows, pick] <= JUMP_PX / ppm) & inside
     final = np.where(ok, np.nan_to_num(chosen), 0.0)
     # Short gaps (a glint, the blur where the curve meets the handle) are bridged by
     # interpolating the neighbours' offsets from the polyline, which keeps the polyline's kinks;
     # long gaps keep the clicks.
     t_along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(base, axis=0).T))])
-    bridged = ~ok & _short_gaps(~ok, t_along, GAP_BRIDGE_MM)
+    bridged = ~ok & (_short_gaps(~ok, t_along, GAP_BRIDGE_MM) | ~inside)
     if ok.sum() >= 2 and bridged.any():
         final[bridged] = np.interp(t_along[bridged], t_along[ok], final[ok])
         ok = ok | bridged
     pts = base + final[:, None] * nrm
     s = np.where(ok, snr[rows, pick], snr[:, 0])
-    med = float(np.median(snr[ok, 0] if ok.any() else snr[:, 0]))
+    med = float(np.median(s[ok] if ok.any() else snr[:, 0]))
     return pts, ~ok, s, med
 
 
@@ -339,27 +362,6 @@ def _project_clip(p: np.ndarray, line: np.ndarray, apex: np.ndarray, inner: np.n
     return inner + t[:, None] * u
 
 
-def _extrapolate_ends(pts, weak, snr, length):
-    """Drop the points within ``END_MM`` of the shoulder and the tip; extend linearly to both."""
-    x = pts[:, 0]
-    keep = (x >= END_MM) & (x <= length - END_MM)
-    if keep.sum() < 4:
-        return pts, weak, snr
-    p, w, s = pts[keep], weak[keep], snr[keep]
-    ends = []
-    for sel, x_end in (((p[:, 0] <= END_MM + END_FIT_MM) & ~w, 0.0), ((p[:, 0] >= length - END_MM - END_FIT_MM) & ~w, length)):
-        if sel.sum() >= 4:
-            a, b = np.polyfit(p[sel, 0], p[sel, 1], 1)
-            ends.append((np.array([[x_end, a * x_end + b]]), False))
-        else:
-            src = pts[0] if x_end == 0.0 else pts[-1]
-            ends.append((src[None, :], True))
-    p = np.concatenate([ends[0][0], p, ends[1][0]])
-    w = np.concatenate([[ends[0][1]], w, [ends[1][1]]])
-    s = np.concatenate([[0.0], s, [0.0]])
-    return p, w, s
-
-
 def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
     """True on runs of ``mask`` shorter than ``max_len`` (in ``t`` units)."""
     out = np.zeros_like(mask)
@@ -399,9 +401,15 @@ def refine_curve(
     ppm = px_per_mm(H, blank)
     mm = apply_h(np.linalg.inv(H), np.asarray(clicks_px, dtype=float))
     mm = mm[np.argsort(mm[:, 0], kind="stable")]
-    pts, weak, snr, med = snap_polyline(gray, H, mm, ppm)
-    pts = sharpen_corners(pts, weak, mm, ppm)
-    pts, weak, snr = _extrapolate_ends(pts, weak, snr, blank.length)
+    pts, weak, snr, med = snap_polyline(gray, H, mm, ppm, face_side(blank, name), length=blank.length)
+    pts = sharpen_corners(pts, weak, mm, ppm) if SHARPEN else pts
+    # Snapping along normals can fold a corner back on itself (x no longer increasing); the
+    # pipeline orders points by x, so a fold would become a zig-zag: drop the folded points.
+    keep = np.ones(len(pts), dtype=bool)
+    if len(pts) > 1:
+        prev = np.maximum.accumulate(pts[:, 0])
+        keep[1:] = pts[1:, 0] > prev[:-1]
+    pts, weak, snr = pts[keep], weak[keep], snr[keep]
     return CurveRefinement(
         name=name,
         points_px=apply_h(H, pts),

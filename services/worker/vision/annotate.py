@@ -1,0 +1,130 @@
+"""Improve a person's annotations from the photo itself, before the reconstruction runs.
+
+``improve_annotations`` refines the corners and the curves (``refine``), decodes the bitting of
+coded blanks, and optionally replaces the traced edge by the decoded code's exact geometry
+(``snap_to_code``). It returns new ``Annotations`` for the pipeline and a JSON-ready report with
+the raw-click curves beside the refined ones, the confidences and the decoded code. The pipeline
+itself is untouched: the improved annotations are ordinary clicks (dense ones).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from services.worker.bitting.decode import decode_bitting
+from services.worker.bitting.snap import snap_to_code as snap_curve
+from services.worker.reconstruct.pipeline import ReconstructOptions, plan
+from services.worker.vision import confidence as conf
+from services.worker.vision.edges import apply_h, to_gray
+from services.worker.vision.refine import CORNER_NAMES, refine_corners, refine_curve
+from shared.errors import UserError
+from shared.schemas.annotations import Annotations
+from shared.schemas.blank import BlankSpec, Cut
+
+
+def _grid_curves(annotations: Annotations, blank: BlankSpec, size: tuple[int, int]):
+    """The pipeline's own view of some annotations: its plan (validation, homography, curves)."""
+    return plan(annotations, blank, size, ReconstructOptions(), {})
+
+
+def _curves_json(p, blank: BlankSpec) -> dict:
+    out = {"x": np.round(p.curves.x, 4).tolist()}
+    for n in blank.cut.curves:
+        out[n] = np.round(getattr(p.curves, n), 4).tolist()
+    return out
+
+
+def decode_code(blank: BlankSpec, p) -> dict | None:
+    """The bitting decode of the planned curves, per bitted curve, or None for uncoded blanks."""
+    if blank.bitting is None or blank.cut is Cut.track:
+        return None
+    out = {"upper": decode_bitting(blank, p.curves.x, p.curves.upper).to_dict()}
+    if blank.cut is Cut.double_edge:
+        out["lower"] = decode_bitting(blank, p.curves.x, blank.width - p.curves.lower).to_dict()
+    return out
+
+
+def improve_annotations(
+    image: np.ndarray,
+    annotations: Annotations,
+    blank: BlankSpec,
+    *,
+    refine: bool = True,
+    snap_to_code: bool = False,
+) -> tuple[Annotations, dict]:
+    """(improved annotations, report) for a decoded photo (h, w, 3) uint8.
+
+    Bad annotations raise the pipeline's own ``UserError`` (they are validated first). With
+    ``snap_to_code`` a blank without bitting, or a code that breaks MACS, is a ``UserError``.
+    """
+    t0 = time.perf_counter()
+    size = (image.shape[1], image.shape[0])
+    raw_plan = _grid_curves(annotations, blank, size)  # validates the person's annotations
+    report: dict = {"refine": refine, "snap_to_code": snap_to_code}
+    current = annotations
+    if refine:
+        gray = to_gray(image)
+        corners = current.corners.model_dump()
+        cr = refine_corners(gray, blank, corners)
+        new_curves = {}
+        curve_info = {}
+        for name in blank.cut.curves:
+            clicks = np.asarray(getattr(current.curves, name), float)
+            rc = refine_curve(gray, blank, cr.corners, name, clicks)
+            new_curves[name] = [tuple(map(float, p)) for p in rc.points_px]
+            curve_info[name] = {
+                "refined_fraction": round(rc.refined_fraction, 4),
+                "weak_spans_mm": rc.weak_spans_mm,
+                "median_snr": rc.median_snr,
+                "confidence": conf.curve_confidence(rc.refined_fraction, rc.median_snr),
+            }
+        current = Annotations(
+            blank=annotations.blank,
+            corners={n: cr.corners[n] for n in CORNER_NAMES},
+            curves=new_curves,
+        )
+        report["corners"] = {
+            n: {
+                "clicked": list(cr.clicked[n]),
+                "refined": list(cr.corners[n]),
+                "snapped": cr.refined[n],
+                "moved_px": cr.moved_px[n],
+                "sigma_px": None if not np.isfinite(cr.sigma_px[n]) else cr.sigma_px[n],
+                "confidence": conf.corner_confidence(cr.refined[n], cr.sigma_px[n]),
+            }
+            for n in CORNER_NAMES
+        }
+        report["lines"] = {k: v.__dict__ for k, v in cr.lines.items()}
+        report["curves"] = curve_info
+    ref_plan = _grid_curves(current, blank, size) if refine else raw_plan
+    report["raw_clicks"] = _curves_json(raw_plan, blank)
+    if refine:
+        for name in blank.cut.curves:
+            d = np.abs(getattr(ref_plan.curves, name) - getattr(raw_plan.curves, name))
+            report["curves"][name]["max_change_from_clicks_mm"] = round(float(d.max()), 4)
+    code = decode_code(blank, ref_plan)
+    report["bitting"] = code
+    if snap_to_code:
+        if code is None:
+            raise UserError(f"--snap-to-code: blank {blank.name} has no bitting specification")
+        to_px = np.linalg.inv(ref_plan.homography)
+        x = ref_plan.curves.x
+        curves = current.curves.model_dump()
+        for name, dec in code.items():
+            y = snap_curve(blank, dec["code"], x)
+            if name == "lower":
+                y = blank.width - y
+            curves[name] = [tuple(map(float, p)) for p in apply_h(to_px, np.column_stack([x, y]))]
+        current = Annotations(blank=current.blank, corners=current.corners, curves=curves)
+    values = []
+    if refine:
+        values += [c["confidence"] for c in report["corners"].values()]
+        values += [c["confidence"] for c in report["curves"].values()]
+    if code is not None:
+        values += [c["confidence"] for c in code.values()]
+    report["confidence"] = conf.overall(values) if values else None
+    report["needs_review"] = bool(values) and conf.overall(values) < conf.LOW
+    report["seconds"] = round(time.perf_counter() - t0, 4)
+    return current, report

@@ -1,0 +1,35 @@
+"""Per-corner and per-curve confidence in the refined annotations (0..1).
+
+These are heuristics from what the refiner measured, not calibrated probabilities: a corner is
+trusted by its two boundary lines' fit (the estimated standard error of the intersection, px); a
+curve by the share of it that snapped to a clear edge and by that edge's contrast over noise.
+A kept click scores ``KEPT_CLICK`` (as good as a person's click, no better). The benchmark
+(``bench/bench_vision.py``) reports how well the low-confidence flag separates the cases outside
+the accuracy bounds from those inside.
+"""
+
+from __future__ import annotations
+
+import math
+
+KEPT_CLICK = 0.5
+CORNER_SIGMA_OK_PX = 0.15  # a corner this well pinned down scores ~0.9
+CURVE_SNR_OK = 12.0  # a curve whose edge stands this far above the noise scores fully on contrast
+LOW = 0.6  # below this a person should look (the job waits for confirmation)
+
+
+def corner_confidence(refined: bool, sigma_px: float) -> float:
+    if not refined or not math.isfinite(sigma_px):
+        return KEPT_CLICK
+    return round(max(KEPT_CLICK, math.exp(-0.1 * (sigma_px / CORNER_SIGMA_OK_PX) ** 2)), 3)
+
+
+def curve_confidence(refined_fraction: float, median_snr: float) -> float:
+    """Snapped share of the curve times a contrast factor; never below a kept click's score
+    when nothing snapped (the clicks are then the curve)."""
+    contrast = min(1.0, max(0.0, median_snr / CURVE_SNR_OK))
+    return round(max(KEPT_CLICK * (1.0 - refined_fraction), refined_fraction * contrast), 3)
+
+
+def overall(values: list[float]) -> float:
+    return round(min(values), 3) if values else 0.0
