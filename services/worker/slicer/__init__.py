@@ -7,11 +7,18 @@ Public API (for the Celery worker and the CLI):
 ``estimate_time(parsed, profile)`` (Marlin's motion model, for any G-code).
 """
 
+from services.worker.slicer.check import CheckReport, check_gcode
+from services.worker.slicer.files import read_stl, slice_stl, slice_to_file
 from services.worker.slicer.gcode_parse import ParsedGcode, parse_gcode
 from services.worker.slicer.motion import MotionEstimate, estimate_time
 from services.worker.slicer.pipeline import SliceOptions, SliceResult, SliceSummary, slice_mesh
 
 __all__ = [
+    "CheckReport",
+    "check_gcode",
+    "read_stl",
+    "slice_stl",
+    "slice_to_file",
     "MotionEstimate",
     "ParsedGcode",
     "SliceOptions",
