@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="resolution of rectified.png (default: the photo's own on the blade, at most 50)")
     p.add_argument("--blank-file", type=Path, default=None,
                    help="use this blank JSON instead of looking the annotations' blank up in the database")
+    p.add_argument("--no-refine", action="store_true",
+                   help="use the clicks as they are (default: snap corners and curves to the photo's edges)")
+    p.add_argument("--snap-to-code", action="store_true",
+                   help="rebuild a coded blank's edge from its decoded bitting at the exact depths")
     p.set_defaults(func=cmd_reconstruct)
 
 
@@ -79,8 +83,17 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if args.outdir.exists() and not args.outdir.is_dir():
         raise UserError(f"output directory {str(args.outdir)!r} exists and is not a directory")
     options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
+    vision = None
+    if not args.no_refine or args.snap_to_code:  # issue 7: services/worker/vision/annotate.py
+        from services.worker.vision.annotate import improve_for_photo, merge_into_report
+
+        annotations, vision = improve_for_photo(
+            args.photo, annotations, blank, refine=not args.no_refine,
+            snap_to_code=args.snap_to_code, max_megapixels=settings.max_megapixels)
     try:
         report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options)
+        if vision is not None:
+            report = merge_into_report(args.outdir, vision)
     except OSError as e:  # the photo's own read errors are UserErrors already: this is OUTDIR
         raise UserError(f"cannot write to {str(args.outdir)!r}: {e.strerror or e}") from None
     mesh = report["mesh"]
@@ -94,4 +107,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         f"volume {mesh['volume_mm3']:.1f} mm³ (analytic {mesh['analytic_volume_mm3']:.1f}), "
         f"{report['photo_px_per_mm']:.1f} px/mm on the photo, {report['timings_s']['total']:.2f} s"
     )
+    if vision is not None:
+        from services.worker.vision.annotate import summary_line
+
+        print(summary_line(vision))
     return 0

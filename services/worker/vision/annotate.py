@@ -9,17 +9,21 @@ itself is untouched: the improved annotations are ordinary clicks (dense ones).
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
 from services.worker.bitting.decode import decode_bitting
 from services.worker.bitting.snap import snap_to_code as snap_curve
+from services.worker.reconstruct.photo import load_photo
 from services.worker.reconstruct.pipeline import ReconstructOptions, plan
 from services.worker.vision import confidence as conf
 from services.worker.vision.edges import apply_h, to_gray
 from services.worker.vision.refine import CORNER_NAMES, refine_corners, refine_curve
 from shared.errors import UserError
+from shared.files import atomic_write_text
 from shared.schemas.annotations import Annotations
 from shared.schemas.blank import BlankSpec, Cut
 
@@ -128,3 +132,37 @@ def improve_annotations(
     report["needs_review"] = bool(values) and conf.overall(values) < conf.LOW
     report["seconds"] = round(time.perf_counter() - t0, 4)
     return current, report
+
+
+def merge_into_report(outdir: Path, vision: dict) -> dict:
+    """Add the vision block to OUTDIR/report.json (replaced atomically); returns the report."""
+    path = Path(outdir) / "report.json"
+    report = json.loads(path.read_text(encoding="utf-8"))
+    report["vision"] = vision
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def improve_for_photo(
+    photo: Path | bytes, annotations: Annotations, blank: BlankSpec, *, refine: bool = True,
+    snap_to_code: bool = False, max_megapixels: float = 100,
+) -> tuple[Annotations, dict]:
+    """``improve_annotations`` on a photo file or its bytes (decoded with the pipeline's checks)."""
+    image = load_photo(photo, max_megapixels)
+    return improve_annotations(image, annotations, blank, refine=refine, snap_to_code=snap_to_code)
+
+
+def summary_line(vision: dict) -> str:
+    """One line for the CLI: what the vision step did and how sure it is."""
+    parts = []
+    if vision.get("refine"):
+        moved = max(c["moved_px"] for c in vision["corners"].values())
+        snapped = [n for n, c in vision["curves"].items() if c["refined_fraction"] > 0]
+        parts.append(f"refined corners (moved up to {moved:.1f} px) and {', '.join(snapped) or 'no'} curve(s)")
+    for name, dec in (vision.get("bitting") or {}).items():
+        parts.append(f"{name} code {dec['code_string']} (confidence {dec['confidence']:.2f})")
+    if vision.get("snap_to_code"):
+        parts.append("edge rebuilt from the code")
+    if vision.get("confidence") is not None:
+        parts.append(f"confidence {vision['confidence']:.2f}" + (", NEEDS REVIEW" if vision["needs_review"] else ""))
+    return "vision: " + "; ".join(parts)

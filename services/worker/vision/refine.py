@@ -13,6 +13,7 @@ neighbours (clutter), the click is kept and the span is reported.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,7 +234,9 @@ def densify(poly_mm: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
 def _rolling_median(v: np.ndarray, r: int) -> np.ndarray:
     pad = np.pad(v, r, mode="edge")
     win = np.lib.stride_tricks.sliding_window_view(pad, 2 * r + 1)
-    return np.nanmedian(win, axis=1)
+    with warnings.catch_warnings():  # an all-weak window is NaN on purpose
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(win, axis=1)
 
 
 def face_side(blank: BlankSpec, name: str) -> float:
