@@ -162,7 +162,7 @@ def _wait_for_heater(sim: Any, heater: Any, cooling_too: bool) -> Generator[tupl
         left = None if settled_at is None else TEMP_RESIDENCY_S - (sim._now - settled_at) * scale
         if left is not None and left <= 0:
             return
-        if sim._now >= next_report:
+        if sim._now + 1e-9 >= next_report:  # the same tolerance as the core's "until"
             next_report = sim._now + 1.0
             sim._out(" " + sim.temperature_line() + " W:" + ("?" if left is None else str(int(left + 0.999))))
         sim._busy_next = None  # Marlin's temperature reports are the keepalive during waits

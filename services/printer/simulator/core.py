@@ -72,6 +72,7 @@ class MarlinCore:
         self._wire = bytearray()
         self._wire_t = now
         self._now = now
+        self._full_since_last_step = False
         self.killed = False
         self.disconnect_requested = False
         self.executed = 0
@@ -122,7 +123,7 @@ class MarlinCore:
             self._wire_t = now + self._bt
         self._wire.extend(data)
 
-    def _deliver(self, now: float) -> None:
+    def _deliver(self, now: float, drain: bool = True) -> None:
         """Move the bytes that have finished arriving by ``now`` into the receive buffer.
 
         The firmware drains the buffer whenever a command slot is free, so bytes are only lost
@@ -137,7 +138,7 @@ class MarlinCore:
             k = min(len(self._wire), int((now - self._wire_t) / self._bt + 1e-6) + 1)
         while k > 0:
             room = self.config.rx_buffer - len(self._rx)
-            if room <= 0:
+            if room <= 0 and drain:
                 self._drain(now)
                 room = self.config.rx_buffer - len(self._rx)
             take = k if room <= 0 else min(k, room)
@@ -199,13 +200,18 @@ class MarlinCore:
         if self.killed or self.disconnect_requested:
             self._deliver(now)
             return
+        # Nothing happened in the firmware since the last step (every event is a wakeup), so
+        # if every slot was taken then, the bytes that arrived since found it unable to read.
+        first = not self._full_since_last_step
         for _ in range(10000):
             pending = len(self._wire)
-            self._deliver(now)
+            self._deliver(now, drain=first)
+            first = True
             self._drain(now)
             if self.killed or self.disconnect_requested or len(self._wire) == pending:
                 break
         self._periodic(now)
+        self._full_since_last_step = len(self._queue) >= self.config.bufsize
 
     def _thermal(self, now: float) -> None:
         dt = (now - self._thermal_t) * self.config.time_scale
