@@ -21,6 +21,9 @@ from services.worker.synth.truth import KeyTruth
 from shared.schemas.blank import BlankSpec, Cut
 
 MAX_CANVAS_PX = 7e6  # the face canvas is capped (its scale is about the image's scale)
+CANVAS_SCALE = 0.8  # canvas px per image px at the key's nearest point: the anti-aliased edge
+# ramp is then 1.25 px wide in the photo (narrower than its blur) and still centred on the true
+# edge, at two thirds of the work of a full-scale canvas
 SHADOW_PX_PER_MM = 5.0  # the shadow is soft: a coarse canvas is enough
 METALS = {  # BGR albedo of common key metals
     "nickel": (0.70, 0.71, 0.72),
@@ -272,7 +275,7 @@ def render_key(img: np.ndarray, truth: KeyTruth, cam: Camera, look: Look, rng: n
     roi = img[y0:y1, x0:x1]
     shade = cast_shadow(truth, cam, look, (x0, y0, x1, y1))
     roi *= 1 - shade[..., None]
-    scale = face_scale(cam, b)
+    scale = CANVAS_SCALE * face_scale(cam, b)
     area = np.prod([e1 - e0 for e0, e1 in np.reshape(geo.key_extent(b), (2, 2))])
     scale = min(scale, float(np.sqrt(MAX_CANVAS_PX / area)))
     cv = geo.make_canvas(b, scale)

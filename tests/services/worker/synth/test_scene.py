@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from services.worker.synth import geometry as geo
+from services.worker.synth import render
 from services.worker.synth.camera import apply_homography, random_camera
 from services.worker.synth.scene import check_size, synthesize
 from services.worker.synth.truth import key_truth
@@ -75,7 +76,7 @@ def test_face_edges_are_where_the_camera_puts_them(blanks):
     key = key_truth(b, np.random.default_rng(1))
     cam = random_camera(b, SMALL, np.random.default_rng(1), tilt_deg=30)
     Hf = cam.homography(b.thickness)
-    cv = geo.make_canvas(b, 1.0 * max(cam.local_scale(b.thickness, p) for p in [(0, 0), (b.length, b.width)]) * 1.1)
+    cv = geo.make_canvas(b, render.CANVAS_SCALE * render.face_scale(cam, b))
     face = geo.coverages(key, cv, ("face",))["face"]
     img = cv2.warpPerspective(face, Hf @ np.linalg.inv(cv.to_canvas), SMALL, flags=cv2.INTER_LINEAR)
     xs = np.linspace(1.0, b.length - 1.0, 40)
