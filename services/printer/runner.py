@@ -444,7 +444,13 @@ class PrintRunner:
         p = self._print
         if p is None:
             return
+        last = self._snapshot()  # the print's final progress, reported once before it is cleared
         self._print = None
+        if self.on_status is not None:
+            try:
+                self.on_status(last)
+            except Exception:  # noqa: BLE001  a faulty callback must not kill the driver
+                pass
         now = self.clock()
         start = p.first_sent if p.first_sent is not None else now
         end = p.last_ack if (result == "completed" and p.last_ack is not None) else now
