@@ -171,23 +171,33 @@ class GcodeWriter:
         d = seg[:, 1] - seg[:, 0]
         e = self.e + np.cumsum(np.sqrt((d * d).sum(axis=1))) * (width * height * self.k_e)
         prev = np.vstack([[[self.x, self.y]], seg[:-1, 1]])
-        moved = np.any(np.abs(seg[:, 0] - prev) > 5e-4, axis=1).tolist()
+        moved = np.any(np.abs(seg[:, 0] - prev) > 5e-4, axis=1)
         ft, fp = round(self.p.travel_speed_mm_s * 60), round(feed * 60)
-        first_line = len(self.lines)
-        out: list[str] = []
-        rows: list[tuple] = []
-        z, lay, kind = self.z, self.layer, self.kind
-        e_prev = self.e
-        for (sx, sy), (ex, ey), ee, mv in zip(seg[:, 0].tolist(), seg[:, 1].tolist(), e.tolist(), moved,
-                                              strict=True):
-            if mv:
-                out.append(f"G0 X{sx:.3f} Y{sy:.3f} F{ft}")
-                rows.append((sx, sy, z, e_prev, ft / 60.0, first_line + len(out), lay, kind))
-            out.append(f"G1 X{ex:.3f} Y{ey:.3f} E{ee:.5f} F{fp}")
-            rows.append((ex, ey, z, ee, fp / 60.0, first_line + len(out), lay, kind))
-            e_prev = ee
-        self.lines.extend(out)
-        self.rows.append(np.array(rows, dtype=float).reshape(-1, 8))
+        # row layout: each segment is [travel if moved] + extrude
+        per = 1 + moved.astype(int)
+        ext_at = np.cumsum(per) - 1
+        trav_at = ext_at[moved] - 1
+        m = k + int(moved.sum())
+        e_before = np.concatenate([[self.e], e[:-1]])
+        rows = np.empty((m, 8))
+        rows[trav_at, 0:2] = seg[moved, 0]
+        rows[trav_at, 3] = e_before[moved]
+        rows[trav_at, 4] = ft / 60.0
+        rows[ext_at, 0:2] = seg[:, 1]
+        rows[ext_at, 3] = e
+        rows[ext_at, 4] = fp / 60.0
+        rows[:, 2] = self.z
+        rows[:, 5] = len(self.lines) + 1 + np.arange(m)
+        rows[:, 6] = self.layer
+        rows[:, 7] = self.kind
+        out = np.empty(m, dtype=object)
+        sx, sy = seg[moved, 0, 0].tolist(), seg[moved, 0, 1].tolist()
+        out[trav_at] = [f"G0 X{x:.3f} Y{y:.3f} F{ft}" for x, y in zip(sx, sy, strict=True)]
+        ex, ey = seg[:, 1, 0].tolist(), seg[:, 1, 1].tolist()
+        out[ext_at] = [f"G1 X{x:.3f} Y{y:.3f} E{ee:.5f} F{fp}"
+                       for x, y, ee in zip(ex, ey, e.tolist(), strict=True)]
+        self.lines.extend(out.tolist())
+        self.rows.append(rows)
         self.f, self.feed = fp, fp / 60.0
         self.e = float(e[-1]) if k else self.e
         self.x, self.y = float(seg[-1, 1, 0]), float(seg[-1, 1, 1])

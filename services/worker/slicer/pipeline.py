@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,9 @@ from services.worker.slicer.motion import estimate_time, format_duration
 from services.worker.slicer.toolpaths import FillSettings, Kind, ToolPath, plan_layer, skirt_brim
 from shared.errors import UserError
 from shared.schemas.printer_profile import PrinterProfile
+
+
+PLAN_THREADS = 2
 
 
 class SliceOptions(BaseModel):
@@ -160,9 +164,22 @@ def slice_mesh(
     if not any(not s.is_empty for s in secs):
         raise UserError("the part has no printable cross-section")
     masks = _sparse_masks(secs, options)
+    # A prismatic part repeats its section: plan each (section, direction) once, in two threads
+    # (GEOS releases the GIL). Every plan starts from the part's front-left corner, so a plan
+    # does not depend on the layer before it.
+    start = np.asarray(placed.bounds[0][:2], dtype=float)
+    fills, keys, todo = [], [], {}
+    for i, sec in enumerate(secs):
+        angle = options.infill_angle_deg + (90.0 if i % 2 else 0.0)
+        fills.append(FillSettings(w, options.perimeters, options.infill_density, angle, options.infill_overlap))
+        keys.append((section_key(sec, masks[i]), angle % 180.0))
+        todo.setdefault(keys[-1], i)
+    with ThreadPoolExecutor(max_workers=PLAN_THREADS) as pool:
+        planned = dict(zip(todo, pool.map(lambda i: plan_layer(secs[i], fills[i], masks[i], start),
+                                          todo.values()), strict=True))
+    regions: dict[bytes, object] = {}
     layers: list[Layer] = []
-    pos = np.array([0.0, 0.0])
-    cache: dict[tuple[bytes, float], tuple[list[ToolPath], np.ndarray]] = {}
+    pos = start
     for i, sec in enumerate(secs):
         paths: list[ToolPath] = []
         if i == 0 and (options.skirt_loops or options.brim_width_mm):
@@ -171,16 +188,10 @@ def slice_mesh(
                 loop = np.vstack([ring[j:-1], ring[:j], ring[j : j + 1]])
                 paths.append(ToolPath(loop, Kind.skirt, w))
                 pos = loop[-1]
-        angle = options.infill_angle_deg + (90.0 if i % 2 else 0.0)
-        fill = FillSettings(w, options.perimeters, options.infill_density, angle, options.infill_overlap)
-        # a prismatic part repeats its section: plan each (section, direction) once
-        key = (section_key(sec, masks[i]), angle % 180.0)
-        if key not in cache:
-            cache[key] = plan_layer(sec, fill, masks[i], pos)
-        part, pos = cache[key]
-        paths.extend(part)
-        region = sec.buffer(w / 2)
-        layers.append(Layer(i, float(plan.z[i]), float(plan.h[i]), paths, region))
+        paths.extend(planned[keys[i]][0])
+        if keys[i][0] not in regions:
+            regions[keys[i][0]] = sec.buffer(w / 2)
+        layers.append(Layer(i, float(plan.z[i]), float(plan.h[i]), paths, regions[keys[i][0]]))
     if not any(layer.paths for layer in layers):
         raise UserError("the part is too thin to print with this nozzle (no paths in any layer)")
 

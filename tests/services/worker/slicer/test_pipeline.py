@@ -92,9 +92,16 @@ def test_travel_leaving_the_part_retracts(track_sliced, d300):
 def test_z_hop_lifts_on_retracted_travel(track_mesh, d300):
     r = slice_mesh(track_mesh, d300, SliceOptions(z_hop_mm=0.4))
     ls = lines(r.gcode)
-    i = index(ls, ";LAYER:5")
-    zs = [float(ln.split("Z")[1].split()[0]) for ln in ls[i: index(ls, ";LAYER:6")] if ln.startswith("G1 Z")]
-    assert pytest.approx(0.7 + 0.4) in zs and pytest.approx(0.7) in zs
+    i = index(ls, ";LAYER:15")  # the groove splits the blade: travel across it retracts
+    block = ls[i: index(ls, ";LAYER:16")]
+    zs = [float(ln.split("Z")[1].split()[0]) for ln in block if ln.startswith("G1 Z")]
+    assert zs[0] == pytest.approx(1.7)
+    assert pytest.approx(1.7 + 0.4) in zs[1:] and zs[-1] == pytest.approx(1.7)
+    hops = [k for k, ln in enumerate(block) if ln.startswith("G1 Z2.1")]
+    within = [k for k in hops if re.fullmatch(r"G1 E\S+( F\d+)?", block[k - 1])]
+    assert within, "a travel inside the layer must retract, lift, travel and lower"
+    k = within[0]
+    assert block[k + 1].startswith("G0 ") and block[k + 2].startswith("G1 Z1.7")
 
 
 def test_brim_and_no_skirt(track_mesh, d300):
