@@ -21,7 +21,6 @@ from services.worker.slicer.toolpaths import FillSettings, Kind, ToolPath, plan_
 from shared.errors import UserError
 from shared.schemas.printer_profile import PrinterProfile
 
-
 PLAN_THREADS = 2
 
 
