@@ -85,15 +85,14 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
     vision = None
     if not args.no_refine or args.snap_to_code:  # issue 7: services/worker/vision/annotate.py
-        from services.worker.vision.annotate import improve_for_photo, merge_into_report
+        from services.worker.vision.annotate import improve_for_photo
 
         annotations, vision = improve_for_photo(
             args.photo, annotations, blank, refine=not args.no_refine,
             snap_to_code=args.snap_to_code, max_megapixels=settings.max_megapixels)
     try:
-        report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options)
-        if vision is not None:
-            report = merge_into_report(args.outdir, vision)
+        report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options,
+                                    report_extra=None if vision is None else {"vision": vision})
     except OSError as e:  # the photo's own read errors are UserErrors already: this is OUTDIR
         raise UserError(f"cannot write to {str(args.outdir)!r}: {e.strerror or e}") from None
     mesh = report["mesh"]

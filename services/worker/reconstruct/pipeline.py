@@ -255,9 +255,13 @@ def build_report(blank: BlankSpec, p: Plan, n_points: int, mesh_info: dict, anal
 
 
 def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: BlankSpec,
-                       outdir: Path, options: ReconstructOptions | None = None) -> dict:
+                       outdir: Path, options: ReconstructOptions | None = None, *,
+                       report_extra: dict | None = None) -> dict:
     """Decode, reconstruct and write key.stl, points.ply, curves.json, rectified.png,
     overlay.png and report.json into ``outdir`` all together; returns the report.
+
+    ``report_extra`` (JSON-serialisable) is merged into report.json's top level, so a caller's
+    own block (e.g. the vision step's) is written in the same all-or-nothing set.
 
     The photo's header is checked first, then the annotations; nothing is created in ``outdir``
     unless every stage succeeded. The pixel work (decode, then the rectified image and the overlay
@@ -321,5 +325,6 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
                 (stage / name).write_bytes(blob)
         timings["total"] = time.perf_counter() - t_start
         report = build_report(blank, p, len(points), info_mesh, volume, info, timings, warnings)
+        report.update(report_extra or {})
         (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     return report

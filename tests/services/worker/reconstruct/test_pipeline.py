@@ -181,3 +181,11 @@ def test_exif_orientation_is_reported(tmp_path, blanks):
     assert report["photo"]["exif_orientation"] == 8
     assert any("EXIF orientation is 8" in w for w in report["warnings"])
     assert report["mesh"]["watertight"]  # the stored pixels were used, unrotated
+
+
+def test_a_callers_block_is_written_with_the_report(tmp_path, blanks):
+    blank = blanks["KW1"]
+    d = draw_photo(blank)
+    report = reconstruct_to_dir(jpeg(d.image), d.annotations, blank, tmp_path, report_extra={"vision": {"refine": True}})
+    assert report["vision"] == {"refine": True}
+    assert json.loads((tmp_path / "report.json").read_text())["vision"] == {"refine": True}
