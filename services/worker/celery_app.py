@@ -11,6 +11,7 @@ Results are not stored: the database is the record.
 from __future__ import annotations
 
 from celery import Celery
+from celery.signals import worker_process_init
 from kombu import Exchange, Queue
 
 from shared.config import Settings
@@ -74,6 +75,14 @@ def make_celery(settings: Settings) -> Celery:
         enable_utc=True,
     )
     app.keyprint_settings = settings  # the worker's tasks read it (see services.worker.jobs)
+
+    def open_database_in_child(**_kwargs) -> None:
+        """Connect each pool process before its first task, so a stage's time is the stage's."""
+        from services.worker.jobs import get_database
+
+        get_database(settings)
+
+    worker_process_init.connect(open_database_in_child, weak=False)
     app.conf.include = ["services.worker.tasks"]
     return app
 

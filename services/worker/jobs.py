@@ -111,7 +111,8 @@ def _finish(
     with db.session() as s:
         record_stage_run(s, job_id, stage.value, outcome, started, utcnow())
         job = s.get(Job, job_id)
-        if job is None or JobStatus(job.status) != stage:
+        allowed = {stage, JobStatus.submitted} if target == JobStatus.failed else {stage}
+        if job is None or JobStatus(job.status) not in allowed:
             log.info("job %s left %s while it ran; result dropped", job_id, stage.value)
             return Outcome.skipped
         merged = {**(job.metrics or {}), **{k: v for k, v in metrics.items() if v is not None}}
@@ -127,7 +128,10 @@ def _finish(
 
 def fail_stage(db: Database, job_id: str, stage: JobStatus, message: str, started: datetime,
                directory: Path, outcome: str = "user_error") -> Outcome:
-    """Fail the job (if it is still in ``stage``) with ``message``; what it produced stays listed."""
+    """Fail the job (if it is still in ``stage``, or had not even begun it) with ``message``.
+
+    What it produced stays listed.
+    """
     return _finish(db, job_id, stage, JobStatus.failed, started, metrics={},
                    artifacts=_present(directory), outcome=outcome, error=f"{stage.value}: {message}")
 

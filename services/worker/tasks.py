@@ -13,8 +13,8 @@ from __future__ import annotations
 import logging
 import random
 
-from celery import shared_task
-from celery.exceptions import SoftTimeLimitExceeded
+from celery import Task, shared_task
+from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
 from kombu.exceptions import OperationalError as BrokerError
 from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
@@ -76,13 +76,44 @@ def _run(task, stage: JobStatus, job_id: str, body) -> str:  # noqa: ANN001
             raise exc from None
 
 
-@shared_task(bind=True, name="keyprint.reconstruct", acks_late=True, reject_on_worker_lost=True)
+class StageTask(Task):
+    """A stage task; on the hard time limit (the pool child was killed) the job fails saying so.
+
+    Celery calls ``on_failure`` in the worker's main process for a hard timeout, after the
+    message is acked (``acks_on_failure_or_timeout``): without this the job would stay in its
+    stage forever.
+    """
+
+    stage: JobStatus
+
+    def on_failure(self, exc, task_id, args, kwargs, einfo):  # noqa: ANN001
+        if isinstance(exc, TimeLimitExceeded) and args:
+            settings = self.app.keyprint_settings
+            try:
+                fail_stage(get_database(settings), args[0], self.stage,
+                           f"killed at the hard time limit of {settings.task_time_limit_s:g} s",
+                           utcnow(), job_dir(settings, args[0]), outcome="timeout")
+            except Exception:
+                log.exception("could not record the timeout of job %s", args[0])
+
+
+class ReconstructTask(StageTask):
+    stage = JobStatus.reconstructing
+
+
+class SliceTask(StageTask):
+    stage = JobStatus.slicing
+
+
+@shared_task(bind=True, base=ReconstructTask, name="keyprint.reconstruct", acks_late=True,
+             reject_on_worker_lost=True)
 def reconstruct(self, job_id: str) -> str:
     """submitted → reconstructing → slicing."""
     return _run(self, JobStatus.reconstructing, job_id, reconstruct_job)
 
 
-@shared_task(bind=True, name="keyprint.slice", acks_late=True, reject_on_worker_lost=True)
+@shared_task(bind=True, base=SliceTask, name="keyprint.slice", acks_late=True,
+             reject_on_worker_lost=True)
 def slice(self, job_id: str) -> str:  # noqa: A001 - the stage's name
     """slicing → ready."""
     return _run(self, JobStatus.slicing, job_id, slice_job)

@@ -38,20 +38,22 @@ def worker_env(settings: Settings) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("KEYPRINT_")}
     env.update(
         KEYPRINT_DATA_DIR=str(settings.data_dir),
-        KEYPRINT_DATABASE_URL=settings.database_url,
-        KEYPRINT_BROKER_URL=settings.broker_url,
         KEYPRINT_CELERY_QUEUE=settings.celery_queue,
         KEYPRINT_BROKER_VISIBILITY_TIMEOUT_S=str(settings.broker_visibility_timeout_s),
         PYTHONUNBUFFERED="1",
     )
+    if settings.database_url:
+        env["KEYPRINT_DATABASE_URL"] = settings.database_url
+    if settings.broker_url:
+        env["KEYPRINT_BROKER_URL"] = settings.broker_url
     return env
 
 
 class Worker:
-    def __init__(self, settings: Settings, log):  # noqa: ANN001
+    def __init__(self, settings: Settings, log, extra_env=None):  # noqa: ANN001
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "services.cli", "worker", "--loglevel", "INFO"],
-            env=worker_env(settings), cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+            env={**worker_env(settings), **(extra_env or {})}, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
             start_new_session=True,
         )
 
@@ -73,8 +75,8 @@ def workers(tmp_path):
     started: list[Worker] = []
     log = open(tmp_path / "worker.log", "w")  # noqa: SIM115
 
-    def start(settings: Settings) -> Worker:
-        w = Worker(settings, log)
+    def start(settings: Settings, extra_env=None) -> Worker:  # noqa: ANN001
+        w = Worker(settings, log, extra_env)
         started.append(w)
         return w
 
@@ -148,3 +150,20 @@ def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settin
     actions = [a["action"] for a in api.client.get(f"/api/jobs/{job_id}/audit", headers=api.h("olga")).json()]
     assert "restart:reconstructing" in actions
     assert actions.count("status:submitted->reconstructing") == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("soft", "hard", "words"),
+    [(0.3, 60.0, "took longer than the 0.3 s limit"),
+     (60.0, 0.25, "killed at the hard time limit of 0.25 s")],
+)
+def test_time_limits_fail_the_job_saying_which(data_dir, workers, big_synthetic, soft, hard, words):
+    settings = Settings(data_dir=data_dir, task_soft_time_limit_s=soft, task_time_limit_s=hard)
+    api = make_api(settings)  # SQLite and the embedded broker: the limits are the worker's
+    workers(settings, extra_env={"KEYPRINT_TASK_SOFT_TIME_LIMIT_S": str(soft),
+                                     "KEYPRINT_TASK_TIME_LIMIT_S": str(hard)})
+    job_id = submit(api, big_synthetic)
+    job, _ = wait_for(api, job_id, {"failed", "slicing", "ready"}, timeout=90)
+    assert job["status"] == "failed"
+    assert job["error"] == f"reconstructing: {words}"
