@@ -45,7 +45,7 @@ from shared.schemas.printer_profile import PrinterProfile  # noqa: E402
 from shared.seed import SEED_DIR  # noqa: E402
 
 KEYS = [("TRK-A", 11), ("TRK-B", 12), ("TRK-C", 13), ("KW1", 14), ("SC1", 15), ("DBL-A", 16)]
-RUNS = 3
+RUNS = 5
 WALL_RATIO_TARGET = 0.5
 TIME_TOL = 0.15
 VOLUME_TOL = 0.05
@@ -56,13 +56,10 @@ def _verdict(ok: bool) -> str:
     return "pass" if ok else "**FAIL**"
 
 
-def _median_wall(fn, runs: int = RUNS) -> float:
-    walls = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        walls.append(time.perf_counter() - t0)
-    return statistics.median(walls)
+def _wall(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def make_key(name: str, seed: int, settings: Settings, work: Path) -> Path:
@@ -82,18 +79,22 @@ def bench_key(name: str, stl: Path, profile: PrinterProfile, options: SliceOptio
     ours_g, prusa_g = d / "builtin.gcode", d / "prusa.gcode"
     ours = slice_to_file(stl, ours_g, profile, options)  # warm-up, and the numbers
     theirs = slice_to_file(stl, prusa_g, profile, options, backend="prusaslicer")
-    wall_ours = _median_wall(lambda: slice_to_file(stl, ours_g, profile, options))
-    wall_backend = _median_wall(
-        lambda: slice_to_file(stl, prusa_g, profile, options, backend="prusaslicer")
-    )
     # the bare PrusaSlicer process on the same placed part and config
     mesh = read_stl(stl).mesh
     placed, _ = prepare_part(mesh, profile, options, _skirt_margin(profile, options))
     placed.export(d / "placed.stl")
     write_config(d / "config.ini", prusa_config(profile, options))
-    wall_exe = _median_wall(
-        lambda: run_prusaslicer(d / "placed.stl", d / "config.ini", d / "bare.gcode", 600)
-    )
+    # interleaved, so both see the same load on a shared machine
+    walls: dict[str, list[float]] = {"ours": [], "backend": [], "exe": []}
+    for _ in range(RUNS):
+        walls["ours"].append(_wall(lambda: slice_to_file(stl, ours_g, profile, options)))
+        walls["exe"].append(
+            _wall(lambda: run_prusaslicer(d / "placed.stl", d / "config.ini", d / "bare.gcode", 600))
+        )
+        walls["backend"].append(
+            _wall(lambda: slice_to_file(stl, prusa_g, profile, options, backend="prusaslicer"))
+        )
+    wall_ours, wall_exe, wall_backend = (statistics.median(walls[k]) for k in ("ours", "exe", "backend"))
     prusa_text = prusa_g.read_text()
     motion_on_prusa = estimate_time(parse_gcode(prusa_text), profile, "classic_jerk").total_s
     check_ours = check_gcode(ours_g.read_text(), mesh, profile)
@@ -138,7 +139,7 @@ def main() -> int:
     out.append(
         f"D300 profile, {options.layer_height_mm:g} mm layers ({options.first_layer_height_mm:g} mm first), "
         f"{options.perimeters} perimeters, 100% rectilinear infill, 1 skirt loop; keys reconstructed from "
-        f"synthetic {PHOTO_SIZE[0]}x{PHOTO_SIZE[1]} photos. Wall times are medians of {RUNS} runs in this "
+        f"synthetic {PHOTO_SIZE[0]}x{PHOTO_SIZE[1]} photos. Wall times are medians of {RUNS} interleaved runs in this "
         "process; \"PrusaSlicer\" is the bare `prusa-slicer` process on the same placed STL and config "
         "(the backend call adds our STL export and parsing)."
     )

@@ -159,7 +159,9 @@ def slice_mesh(
     if height < options.first_layer_height_mm * 0.5:
         raise UserError(f"the part is {height:.3f} mm thin: less than half a first layer")
     plan = plan_layers(height, options.layer_height_mm, options.first_layer_height_mm)
-    secs = sections(placed, plan.mid)
+    halves = np.array_split(plan.mid, PLAN_THREADS)
+    with ThreadPoolExecutor(max_workers=PLAN_THREADS) as pool:
+        secs = [sec for part in pool.map(lambda zs: sections(placed, zs), halves) for sec in part]
     if not any(not s.is_empty for s in secs):
         raise UserError("the part has no printable cross-section")
     masks = _sparse_masks(secs, options)
