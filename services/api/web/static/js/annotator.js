@@ -332,7 +332,7 @@ export class Annotator {
         else this.curves[d.sel.curve][d.sel.index] = p;
         this.changed();
       } else {
-        this.requestDraw();
+        this.requestLoupe(); // hovering changes only the loupe, not the photo canvas
       }
     });
     const end = (ev) => {
@@ -350,7 +350,7 @@ export class Annotator {
     };
     c.addEventListener("pointerup", end);
     c.addEventListener("pointercancel", end);
-    c.addEventListener("pointerleave", () => { this.pointer = null; this.requestDraw(); });
+    c.addEventListener("pointerleave", () => { this.pointer = null; this.requestLoupe(); });
     c.addEventListener("contextmenu", (ev) => {
       ev.preventDefault();
       const [sx, sy] = local(ev);
@@ -401,17 +401,53 @@ export class Annotator {
     this.raf = requestAnimationFrame(() => { this.raf = 0; this.draw(); });
   }
 
-  draw() {
+  requestLoupe() {
+    if (this.raf || this.rafLoupe) return;
+    this.rafLoupe = requestAnimationFrame(() => { this.rafLoupe = 0; this.drawLoupe(); });
+  }
+
+  /**
+   * The photo as the view shows it, rendered once per view (zoom, pan, resize) into an offscreen
+   * layer; a click or a drag only blits it and redraws the marks.
+   */
+  photoLayer() {
+    const v = this.view;
+    const key = `${v.scale}|${v.ox}|${v.oy}|${this.canvas.width}|${this.canvas.height}|${this.W}`;
+    if (this.layerKey === key && this.layer) return this.layer;
     const dpr = window.devicePixelRatio || 1;
-    const ctx = this.canvas.getContext("2d");
+    if (!this.layer || this.layer.width !== this.canvas.width || this.layer.height !== this.canvas.height) {
+      this.layer = new OffscreenCanvas(this.canvas.width, this.canvas.height);
+    }
+    const ctx = this.layer.getContext("2d");
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     ctx.fillStyle = "#0d1117";
     ctx.fillRect(0, 0, this.cssW, this.cssH);
-    if (!this.work) return;
-    const v = this.view;
     ctx.imageSmoothingEnabled = v.scale < 2;
-    ctx.imageSmoothingQuality = "high";
-    ctx.drawImage(this.work, v.ox, v.oy, this.W * v.scale, this.H * v.scale);
+    ctx.imageSmoothingQuality = this.smoothing || "low";
+    // zoomed in past the working copy's resolution, draw from the full-resolution photo
+    const src = v.scale * dpr > this.k * 1.25 ? this.full : this.work;
+    ctx.drawImage(src, v.ox, v.oy, this.W * v.scale, this.H * v.scale);
+    this.layerKey = key;
+    return this.layer;
+  }
+
+  draw() {
+    const dpr = window.devicePixelRatio || 1;
+    const ctx = this.canvas.getContext("2d");
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    if (!this.work) {
+      ctx.fillStyle = "#0d1117";
+      ctx.fillRect(0, 0, this.canvas.width, this.canvas.height);
+      ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+      ctx.fillStyle = "#8b98ab";
+      ctx.font = "15px system-ui, sans-serif";
+      ctx.textAlign = "center";
+      ctx.fillText("Choose a photo of the key above, or drop it here.", this.cssW / 2, this.cssH / 2);
+      ctx.textAlign = "start";
+      return;
+    }
+    ctx.drawImage(this.photoLayer(), 0, 0);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     this.drawMarks(ctx, (x, y) => this.toScreen(x, y), 1);
     this.drawLoupe();
   }
