@@ -242,6 +242,13 @@ def plan_island(island: Polygon, w: float, perimeters: int) -> IslandPlan:
     inner = island.buffer(-perimeters * w, **MITRE)
     inner = shapely.make_valid(inner) if not inner.is_empty else inner
     gaps = []
+    eps = 0.1 * w
+    min_area = 0.3 * w * w
+    band = island.area - (0.0 if inner.is_empty else inner.area)
+    beads = w * sum(float(np.sqrt((np.diff(r, axis=0) ** 2).sum(axis=1)).sum()) for _, r in loops)
+    if loops and band - beads < min_area:
+        # the loops' beads fill the band between the outline and the infill: nothing left to find
+        return IslandPlan(loops, gaps, inner)
     if loops:
         covered = shapely.union_all(
             shapely.buffer([shapely.LineString(r) for _, r in loops], w / 2, quad_segs=2)
@@ -251,8 +258,6 @@ def plan_island(island: Polygon, w: float, perimeters: int) -> IslandPlan:
             left = left.difference(inner)
     else:
         left = island
-    eps = 0.1 * w
-    min_area = 0.3 * w * w
     for piece in polygons(left):
         if piece.area < min_area:  # slivers along the loops: numerical, nothing to fill
             continue
