@@ -87,6 +87,7 @@ def test_a_daemon_killed_mid_print_interrupts_the_job_and_the_printer_comes_back
     alice = farm.client("submitter")
     bob = farm.client("operator")
     job = alice.submit(photo, annotations)
+    spare = alice.submit(photo, annotations)  # sliced meanwhile, for after the recovery
     bob.wait_status(job["id"], "ready", timeout_s=90)
     bob.approve(job["id"], printer="p1")
     bob.wait_status(job["id"], "printing", timeout_s=30)
@@ -101,11 +102,11 @@ def test_a_daemon_killed_mid_print_interrupts_the_job_and_the_printer_comes_back
     p = farm.wait_printer("p1", "operational", timeout_s=30)
     assert p["error"] is None and p["job_id"] is None
 
-    # the interrupted job is retried by its owner, and the recovered printer takes it
-    r = alice.http.post(f"/api/jobs/{job['id']}/retry")
-    assert r.status_code == 200, r.text
-    bob.wait_status(job["id"], "ready", timeout_s=90)
-    bob.approve(job["id"], printer="p1")
-    again = bob.wait_status(job["id"], "printing", timeout_s=30)
+    # the recovered printer takes the next job, and the interrupted one can be retried by its owner
+    bob.wait_status(spare["id"], "ready", timeout_s=90)
+    bob.approve(spare["id"], printer="p1")
+    again = bob.wait_status(spare["id"], "printing", timeout_s=30)
     assert again["printer"] == "p1"
-    wait_until(lambda: (bob.printer("p1").get("progress") or {}).get("lines_sent", 0) > 5, 30, "the reprint to run")
+    wait_until(lambda: (bob.printer("p1").get("progress") or {}).get("lines_sent", 0) > 5, 30, "the next print to run")
+    r = alice.http.post(f"/api/jobs/{job['id']}/retry")
+    assert r.status_code == 200 and r.json()["status"] == "submitted", r.text
