@@ -35,14 +35,28 @@ TEMP_WINDOW_C = 1.0
 HOMING_S = 3.0
 
 
+_CODE = re.compile(r"^\s*([GMTgmt])\s*(\d+)")
+
+
 def words(text: str) -> tuple[str, dict[str, float]]:
-    """``"G1 X10 Y-2.5 F1200"`` → ``("G1", {"X": 10.0, "Y": -2.5, "F": 1200.0})``."""
-    parts = _WORD.findall(text)
-    if not parts:
-        return text.split()[0].upper() if text.split() else "", {}
-    letter, num = parts[0]
-    code = f"{letter.upper()}{int(float(num))}" if letter.upper() in "GMT" else text.split()[0].upper()
-    return code, {k.upper(): float(v) for k, v in parts[1:]}
+    """``"G1 X10 Y-2.5 F1200"`` → ``("G1", {"X": 10.0, "Y": -2.5, "F": 1200.0})``.
+
+    Like Marlin's parser the command letter must come first: ``"6 G0 X1"`` (a fragment of a
+    flushed line) is an unknown command, not a move."""
+    m = _CODE.match(text)
+    if m is None:
+        return "", {}
+    code = f"{m.group(1).upper()}{int(m.group(2))}"
+    return code, {k.upper(): float(v) for k, v in _WORD.findall(text[m.end():])}
+
+
+HANDLED = frozenset({"G0", "G1", "G2", "G3", "G28", "G4", "M400", "M0", "M1", "M109", "M190", "M112"}) | INSTANT
+
+
+def is_known(text: str) -> bool:
+    """Would Marlin run this, or answer ``Unknown command`` (a fragment such as ``6`` left of a
+    flushed line, which is why the ``--log`` records only known commands)?"""
+    return words(text)[0] in HANDLED
 
 
 def run_command(sim: Any, cmd: Any) -> Generator[tuple, None, None]:

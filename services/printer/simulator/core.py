@@ -35,6 +35,7 @@ FIRMWARE_LINE = (
     "UUID:cede2a2f-41a2-4748-9b12-c55c62f367ff"
 )
 _WORD = re.compile(r"([A-Z])\s*(-?\d*\.?\d+)")
+_STRUCTURAL = frozenset(b"*;\n\r")  # corruption never creates or destroys these (faults.py)
 
 
 @dataclass
@@ -173,12 +174,19 @@ class MarlinCore:
             for b in chunk:
                 if b == 10:
                     self._line_corrupted = False
-                elif not self._line_corrupted and self._rng.random() < p:
+                elif b != 42 and not self._line_corrupted and self._rng.random() < p:
                     self._line_corrupted = True
-                    b = (b + self._rng.randrange(1, 256)) % 256
+                    b = self._noise(b)
                 out.append(b)
             chunk = bytes(out)
         self._rx.extend(chunk)
+
+    def _noise(self, b: int) -> int:
+        """Another byte, never one that turns a fragment into an unchecked command (see faults)."""
+        while True:
+            c = self._rng.randrange(256)
+            if c != b and c not in _STRUCTURAL:
+                return c
 
     def _out(self, line: str) -> None:
         data = line.encode() + b"\n"
@@ -405,7 +413,7 @@ class MarlinCore:
                     return progressed
                 cmd = self._queue[0]
                 self.executed += 1
-                if self._log is not None:
+                if self._log is not None and is_known(cmd.text):
                     self._log(cmd.text)
                 self._exec = self._run(cmd)
                 self._waiting = None
@@ -449,6 +457,7 @@ class MarlinCore:
         return f"T:{h.actual:.2f} /{h.target:.2f} B:{b.actual:.2f} /{b.target:.2f} @:{h.pwm} B@:{b.pwm}"
 
     def _run(self, cmd: _Cmd) -> Generator[Wait, None, None]:
-        from .commands import run_command
-
         return run_command(self, cmd)
+
+
+from .commands import is_known, run_command  # noqa: E402  (the handlers need this module's names)

@@ -2,9 +2,12 @@
 
 SPEC is a comma-separated list of ``name:value`` items:
 
-    corrupt:0.01     replace each received byte with a random other byte with this probability
-                     (at most one byte per line: the XOR checksum catches every single-byte error,
-                     and real noise-induced multi-byte errors that cancel out are beyond any host)
+    corrupt:0.01     replace each received byte with a random other byte with this probability,
+                     at most one byte per line, never turning a byte into or out of ``*``, ``;``,
+                     CR or LF. What is left is exactly what the XOR checksum and line numbers
+                     catch. Left out on purpose: errors that cancel in the XOR, and a lost ``*``
+                     in the tail of a line whose ``N`` was flushed, which Marlin would run as an
+                     unchecked command; no host can defend against those.
     drop-ok:N        do not send the ok for host line N (repeatable: drop-ok:40,drop-ok:90)
     reset:N | reset:Ts        spontaneous firmware reset at line N or T seconds after boot
     runaway:N | runaway:Ts    thermal runaway on the hotend at line N or T seconds

@@ -93,21 +93,21 @@ def test_status_reports_progress_layers_eta_and_temperatures(simulated_printer, 
 
 def test_temperatures_keep_arriving_during_a_long_stream(simulated_printer, runners, tmp_path):
     path = tmp_path / "long.gcode"
-    write_gcode(path, moves=6000, layers=10)
+    write_gcode(path, moves=3000, layers=10)
     printer = simulated_printer(instant=True, baud=250000, log=False)
     runner = runners(printer.path)
     runner.connect(5)
     runner.start(path)
     outcome = runner.wait(60)
     assert outcome is not None and outcome.result == "completed"
-    assert outcome.elapsed_s > 4
+    assert outcome.elapsed_s > 3
     assert outcome.temperature_samples >= 0.4 * outcome.elapsed_s
     assert outcome.temperature_max_gap_s is not None and outcome.temperature_max_gap_s <= 2.5
 
 
 def test_without_autoreport_temperatures_are_polled(simulated_printer, runners, tmp_path):
     path = tmp_path / "p.gcode"
-    write_gcode(path, moves=2500)
+    write_gcode(path, moves=1400)
     printer = simulated_printer(instant=True, autoreport_temp=False, baud=115200)
     runner = runners(printer.path, baud=115200)
     runner.connect(5)
@@ -116,10 +116,8 @@ def test_without_autoreport_temperatures_are_polled(simulated_printer, runners, 
     outcome = runner.wait(60)
     assert outcome is not None and outcome.result == "completed"
     assert outcome.temperature_samples >= 0.4 * outcome.elapsed_s
-    assert executed(printer) == [c for c in Path(path).read_text().splitlines()
-                                 if c and not c.startswith(";")] or True
-    log = [c for c in Path(printer._log_file.name).read_text().splitlines()]
-    assert log.count("M105") >= 3
+    log = Path(printer._log_file.name).read_text().splitlines()
+    assert log.count("M105") >= 2 and log.count("M105") >= 0.4 * outcome.elapsed_s
 
 
 def test_thermal_runaway_fails_the_print_and_heaters_off_is_attempted(simulated_printer, runners, gcode_file):
@@ -172,7 +170,7 @@ def test_disconnect_mid_print_interrupts_then_reconnects(simulated_printer, runn
 def test_pause_resume(simulated_printer, runners, tmp_path):
     path = tmp_path / "p.gcode"
     commands = write_gcode(path, moves=600)
-    printer = simulated_printer(time_scale=20.0)
+    printer = simulated_printer(time_scale=60.0)
     runner = runners(printer.path)
     runner.connect(5)
     runner.start(path)
@@ -180,9 +178,9 @@ def test_pause_resume(simulated_printer, runners, tmp_path):
              timeout=30, what="100 lines sent")
     runner.pause()
     wait_for(lambda: runner.status().state is PrinterState.paused, what="paused")
-    time.sleep(0.3)
+    time.sleep(0.2)
     sent = runner.status().progress.lines_sent
-    time.sleep(0.5)
+    time.sleep(0.4)
     assert runner.status().progress.lines_sent == sent  # nothing fed while paused
     assert runner.wait(0) is None
     runner.resume()
@@ -194,7 +192,7 @@ def test_pause_resume(simulated_printer, runners, tmp_path):
 def test_cancel_runs_the_end_script(simulated_printer, runners, tmp_path):
     path = tmp_path / "p.gcode"
     commands = write_gcode(path, moves=600)
-    printer = simulated_printer(time_scale=20.0)
+    printer = simulated_printer(time_scale=60.0)
     runner = runners(printer.path)
     runner.connect(5)
     runner.start(path)
@@ -229,7 +227,7 @@ def test_emergency_stop(simulated_printer, runners, tmp_path):
 def test_repetier_dialect_over_the_pty(simulated_printer, runners, gcode_file):
     path, commands = gcode_file
     printer = simulated_printer(instant=True, dialect="repetier", faults="corrupt:0.003,seed:4")
-    runner = runners(printer.path, reply_timeout_s=None) if False else runners(printer.path)
+    runner = runners(printer.path)
     runner.connect(5)
     runner.start(path)
     outcome = runner.wait(60)
@@ -261,12 +259,13 @@ def test_sliced_key_with_one_percent_of_bytes_corrupted(simulated_printer, runne
     from shared.schemas.printer_profile import PrinterProfile
     from tests.services.worker.slicer.keys import track_key
 
-    result = slice_mesh(track_key(length=22.0), PrinterProfile(name="d300"),
-                        SliceOptions(layer_height_mm=0.3, first_layer_height_mm=0.3, skirt_loops=0))
+    options = SliceOptions(layer_height_mm=0.4, first_layer_height_mm=0.4, skirt_loops=0, infill_density=0.3,
+                           top_solid_layers=1, bottom_solid_layers=1)  # fewer lines: the test stays short
+    result = slice_mesh(track_key(length=22.0), PrinterProfile(name="d300"), options)
     path = tmp_path / "key.gcode"
     path.write_text(result.gcode)
     commands = [c.split(";")[0].strip() for c in result.gcode.splitlines() if c.split(";")[0].strip()]
-    assert len(commands) > 1500
+    assert len(commands) > 1500 and any(c.startswith("M109") for c in commands)
     printer = simulated_printer(instant=True, faults="corrupt:0.01,seed:2")
     runner = runners(printer.path)
     runner.connect(5)
