@@ -25,9 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.worker.reconstruct.pipeline import reconstruct_to_dir  # noqa: E402
-from services.worker.synth.cases import TILTS_DEG, SynthCase, benchmark_cases  # noqa: E402
+from services.worker.synth.cases import TILTS_DEG, SynthCase, benchmark_cases, synthesize_case  # noqa: E402
 from services.worker.synth.metrics import max_curve_deviation  # noqa: E402
-from services.worker.synth.scene import synthesize  # noqa: E402
 from shared.blanks import get_blank  # noqa: E402
 from shared.config import Settings  # noqa: E402
 from shared.db import open_database  # noqa: E402
@@ -47,7 +46,7 @@ def _verdict(ok: bool) -> str:
 def run_case(case: SynthCase, blank, work: Path) -> dict:
     d = work / case.name
     t0, c0 = time.perf_counter(), time.process_time()
-    syn = synthesize(blank, case.seed, case.size, tilt_deg=case.tilt_deg, click_sigma=case.click_sigma)
+    syn = synthesize_case(case, blank)
     synth_s, synth_cpu = time.perf_counter() - t0, time.process_time() - c0
     d.mkdir(parents=True)
     photo = d / "photo.jpg"

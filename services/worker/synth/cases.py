@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from services.worker.synth.scene import Synthetic, synthesize
+from shared.schemas.blank import BlankSpec
+
 BLANKS = ("TRK-A", "TRK-B", "TRK-C", "KW1", "SC1", "DBL-A")
 TILTS_DEG = (0.0, 13.0, 27.0, 40.0)
 SIZES = ((4000, 3000), (1600, 1200))
@@ -45,3 +48,10 @@ def benchmark_cases(
             for j, tilt in enumerate(tilts):
                 cases.append(SynthCase(blank, base + 100 * i + j, tuple(size), float(tilt), click_sigma))
     return cases
+
+
+def synthesize_case(case: SynthCase, blank: BlankSpec) -> Synthetic:
+    """The case's photo, annotations and truth (``blank`` must be the case's blank)."""
+    if blank.name != case.blank:
+        raise ValueError(f"case {case.name} is for blank {case.blank}, not {blank.name}")
+    return synthesize(blank, case.seed, case.size, tilt_deg=case.tilt_deg, click_sigma=case.click_sigma)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from services.worker.synth.cases import benchmark_cases
+import pytest
+
+from services.worker.synth.cases import SynthCase, benchmark_cases, synthesize_case
 
 
 def test_cases_cover_blanks_tilts_and_sizes(blanks):
@@ -24,3 +26,12 @@ def test_new_seeds_are_disjoint_from_development_seeds():
     dev = {c.seed for c in benchmark_cases()}
     new = {c.seed for c in benchmark_cases(new_seeds=True)}
     assert dev.isdisjoint(new) and len(new) == len(dev)
+
+
+def test_a_case_makes_its_photo(blanks):
+    case = SynthCase("SC1", 77, (640, 480), 13.0, 0.5)
+    syn = synthesize_case(case, blanks["SC1"])
+    assert syn.truth["seed"] == 77 and syn.truth["camera"]["size"] == [640, 480]
+    assert syn.truth["camera"]["tilt_deg"] == pytest.approx(13.0) and syn.truth["clicks"]["sigma_px"] == 0.5
+    with pytest.raises(ValueError, match="blank"):
+        synthesize_case(case, blanks["KW1"])
