@@ -75,6 +75,7 @@ class PrinterCard {
       clear(this.jobBox);
       if (p.job_id) {
         const j = jobs.get(p.job_id);
+        this.jobKnown = !!j;
         this.jobBox.append(thumb(p.job_id),
           h("div", {}, h("a", { href: `/jobs/${p.job_id}`, class: "job-link" }, `Job ${shortId(p.job_id)}`),
             h("div", { class: "muted" }, j ? `${j.blank} · ${j.owner}` : "")));
@@ -131,7 +132,7 @@ function jobRow(j) {
     h("td", {}, j.printer || "—"),
     h("td", { class: "num" }, m.print_time_s ? duration(m.print_time_s) : "—"),
     h("td", { class: "num" }, m.filament_g ? num(m.filament_g, 1, "g") : "—"),
-    h("td", { class: "num" }, when(j.updated_at)),
+    h("td", { class: "num" }, when(j.created_at)),
     actions,
   );
 }
@@ -182,24 +183,38 @@ export async function render(main) {
     }
   }
 
+  // A group is rebuilt only when what its rows show changed, so the 2 Hz progress events of a
+  // printing job do not replace the buttons under the operator's pointer.
+  const groupSigs = new Map();
+  const rowSig = (j) => JSON.stringify([j.id, j.status, j.error, j.printer, j.metrics?.print_time_s, j.metrics?.filament_g,
+    canOnJob("approve", j), canOnJob("cancel", j), canOnJob("retry", j)]);
+
   function renderQueue() {
     const showAll = filter.value === "all";
-    clear(groups);
     const all = [...jobs.values()].sort((a, b) => new Date(b.created_at) - new Date(a.created_at));
-    for (const g of JOB_GROUPS) {
-      if (g.key === "done" && !showAll) continue;
-      if (g.key === "attention" && showAll) continue;
-      const dayAgo = Date.now() - 86_400_000;
-      const list = all.filter((j) => g.states.includes(j.status) && (!g.recent || new Date(j.updated_at).getTime() > dayAgo));
+    const dayAgo = Date.now() - 86_400_000;
+    const wanted = JOB_GROUPS.filter((g) => !(g.key === "done" && !showAll) && !(g.key === "attention" && showAll));
+    if ([...groups.children].map((el) => el.dataset.group).join() !== wanted.map((g) => g.key).join()) {
+      clear(groups);
+      groupSigs.clear();
+    }
+    wanted.forEach((g, gi) => {
+      const list = all.filter((j) => g.states.includes(j.status) && (!g.recent || new Date(j.updated_at).getTime() > dayAgo))
+        .slice(0, g.key === "done" ? 50 : 200);
+      const sig = list.map(rowSig).join("|");
+      if (groupSigs.get(g.key) === sig && groups.children[gi]) return;
+      groupSigs.set(g.key, sig);
       const id = `group-${g.key}`;
       const body = list.length
         ? h("table", { class: "jobs", "aria-labelledby": id },
-            h("thead", {}, h("tr", {}, ["Job", "Status", "Blank", "Owner", "Printer", "Est. time", "Filament", "Updated", h("span", { class: "sr-only" }, "Actions")].map((c) => h("th", { scope: "col" }, c)))),
-            h("tbody", {}, list.slice(0, g.key === "done" ? 50 : 200).map(jobRow)))
+            h("thead", {}, h("tr", {}, ["Job", "Status", "Blank", "Owner", "Printer", "Est. time", "Filament", "Submitted", h("span", { class: "sr-only" }, "Actions")].map((c) => h("th", { scope: "col" }, c)))),
+            h("tbody", {}, list.map(jobRow)))
         : h("p", { class: "muted empty-group" }, "None");
-      groups.append(h("section", { class: `group group-${g.key}`, dataset: { group: g.key } },
-        h("h3", { id }, g.title, h("span", { class: "count" }, String(list.length))), body));
-    }
+      const section = h("section", { class: `group group-${g.key}`, dataset: { group: g.key } },
+        h("h3", { id }, g.title, h("span", { class: "count" }, String(list.length))), body);
+      if (groups.children[gi]) groups.children[gi].replaceWith(section);
+      else groups.append(section);
+    });
   }
 
   let queueTimer = null;
@@ -215,7 +230,8 @@ export async function render(main) {
       renderSummary();
     } else {
       scheduleQueue();
-      for (const c of cards.values()) if (c.jobId === obj.id) { c.jobId = undefined; c.update(printers.get(c.name)); }
+      // a card that showed a job before the job itself arrived fills in its blank and owner
+      for (const c of cards.values()) if (c.jobId === obj.id && !c.jobKnown) { c.jobId = undefined; c.update(printers.get(c.name)); }
     }
   });
   const tick = setInterval(() => { for (const c of cards.values()) c.draw(); }, 1000);
