@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+STEP_MONOTONE = 0.6  # |I+ - I-| / (|I+ - Ic| + |Ic - I-|): 1 for a clean step, ~0 for a thin line
+
 
 def to_gray(image: np.ndarray) -> np.ndarray:
     """(h, w) float32 luminance from a (h, w) or (h, w, 3) BGR uint8/float image."""
@@ -98,6 +100,8 @@ def find_edges(
     k: int = 3,
     smooth: float = 1.0,
     noise: float | None = None,
+    orient_min: float = 0.8,
+    step_ratio: float = 6.0,
 ) -> EdgeHits:
     """Candidate edges on profiles ``base + t * normal``, ``|t| <= half_range`` (mm).
 
@@ -107,6 +111,10 @@ def find_edges(
     Sub-sample position from a parabola through the gradient peak and its two neighbours.
     ``noise``: the gradient's noise level if known; otherwise it is estimated from the samples
     away from each profile's strongest edge (the blur of the edge itself is not noise).
+    ``orient_min``: a candidate whose 2-D image gradient makes more than acos(orient_min) with
+    the profile's direction is an edge crossing the profile (a warding band meeting a flank, a
+    scratch), not the one sought; it is dropped. ``step_ratio``: samples either side at which a
+    candidate must look like a step (``STEP_MONOTONE``), not a ridge.
     """
     n = len(base)
     t = np.arange(-half_range, half_range + step / 2, step)
@@ -140,6 +148,34 @@ def find_edges(
     frac = np.clip(frac, -0.5, 0.5)
     off = t[i] + frac * step
     valid = sc > 0
+    # A step, not a ridge: a scratch or a thin line gives a gradient peak too, but the photo is
+    # about as bright on both sides of it. Compare the brightness a few samples either side.
+    span = max(2, int(round(step_ratio))) if step_ratio > 0 else 0
+    lo_i = np.clip(i - span, 0, m - 1)
+    hi_i = np.clip(i + span, 0, m - 1)
+    p_lo, p_c, p_hi = prof[rows, lo_i], prof[rows, i], prof[rows, hi_i]
+    mono = np.abs(p_hi - p_lo) / np.maximum(np.abs(p_hi - p_c) + np.abs(p_c - p_lo), 1e-9)
+    if span:
+        valid &= mono >= STEP_MONOTONE
+    sc = np.where(valid, sc, 0.0)
+    if orient_min > 0 and valid.any():
+        cand = base[:, None, :] + np.where(valid, off, 0.0)[..., None] * normal[:, None, :]
+        cpx = apply_h(H, cand)
+        d = apply_h(H, base + 1e-3 * normal) - apply_h(H, base)
+        d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+        ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+        gx = sample(gray, cpx + ex) - sample(gray, cpx - ex)
+        gy = sample(gray, cpx + ey) - sample(gray, cpx - ey)
+        gn = np.hypot(gx, gy)
+        cos = np.abs(gx * d[:, None, 0] + gy * d[:, None, 1]) / np.maximum(gn, 1e-9)
+        valid &= cos >= orient_min
+        sc = np.where(valid, sc, 0.0)
+        # keep the strongest first after dropping
+        order2 = np.argsort(-sc, axis=1)
+        sc = np.take_along_axis(sc, order2, 1)
+        off = np.take_along_axis(off, order2, 1)
+        i = np.take_along_axis(i, order2, 1)
+        valid = sc > 0
     return EdgeHits(
         offset=np.where(valid, off, np.nan),
         strength=np.where(valid, sc, 0.0),

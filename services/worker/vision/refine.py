@@ -27,16 +27,22 @@ from services.worker.vision.edges import (
     intersect,
     to_gray,
 )
+from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
 LINE_OF = {"O": ("lower", "shoulder"), "P": ("lower", "tip"), "R": ("upper", "tip"), "Q": ("upper", "shoulder")}
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
+WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
+LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
+LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
+CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
 CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
 CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
 FACE_SNR = 4.0  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
+FAINT_SNR = 2.5  # ... and anything above this, further in than the chosen edge, vetoes it
 WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
 JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
 GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
@@ -91,6 +97,7 @@ class CornerRefinement:
     moved_px: dict[str, float]
     sigma_px: dict[str, float]
     lines: dict[str, LineReport] = field(default_factory=dict)
+    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "projected" | "click"
 
 
 # Which way (along each boundary line's profile normal) the face lies.
@@ -125,14 +132,19 @@ def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
-    hits = find_edges(gray, H, base, np.tile(nrm, (len(base), 1)), search_px / ppm, step, k=4, noise=noise)
+    hits = find_edges(gray, H, base, np.tile(nrm, (len(base), 1)), search_px / ppm, step, k=4, noise=noise, step_ratio=0.0)
+    normals = np.tile(nrm, (len(base), 1))
+    wall = wall_offsets(H, (gray.shape[1], gray.shape[0]), blank.thickness, base, normals)
+    keep = _not_wall(hits.offset, wall, FACE_SIDE[name], ppm)
+    hits.strength = np.where(keep, hits.strength, 0.0)
     off, st = hits.facemost(FACE_SIDE[name], WEAK_SNR * hits.noise)
     n = len(off)
     px = apply_h(H, base + np.nan_to_num(off)[:, None] * nrm)
     px[~np.isfinite(off)] = np.nan
     fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
     if fit is not None:
-        fit.ok = fit.inliers >= 12 and fit.spread >= 0.25 * expected * ppm and fit.rms < 0.6
+        fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
+                  and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
     return fit, hits.noise
 
 
@@ -152,6 +164,7 @@ def refine_corners(
     rng = np.random.default_rng(seed)
     fits: dict[str, LineFit | None] = {}
     noise: dict[str, float | None] = dict.fromkeys(("lower", "upper", "tip", "shoulder"))
+    modes: dict[str, str] = {}
     for search in SEARCH_PX:
         H = homography(blade_frame(blank), corners_array(current))
         ppm = px_per_mm(H, blank)
@@ -159,19 +172,28 @@ def refine_corners(
             fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name])
         nxt = {}
         for c in CORNER_NAMES:
-            a, b = (fits[n] for n in LINE_OF[c])
-            p = intersect(a.abc, b.abc) if (a and b and a.ok and b.ok) else None
+            lines = [fits[n] for n in LINE_OF[c]]
+            good = [f for f in lines if f is not None and f.ok]
             click = np.array(clicked[c])
+            p, how = None, "click"
+            if len(good) == 2:
+                p, how = intersect(good[0].abc, good[1].abc), "intersection"
+            elif len(good) == 1:  # on the one trusted line, at the click's position along it
+                a, b, cc = good[0].abc
+                p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
             if p is None or np.hypot(*(p - click)) > MAX_CORNER_MOVE_PX:
-                nxt[c] = clicked[c]
+                nxt[c], modes[c] = clicked[c], "click"
             else:
-                nxt[c] = (float(p[0]), float(p[1]))
+                nxt[c], modes[c] = (float(p[0]), float(p[1])), how
         current = nxt
     refined = {c: current[c] != clicked[c] for c in CORNER_NAMES}
     sigma = {}
     for c in CORNER_NAMES:
         if not refined[c]:
             sigma[c] = float("nan")
+            continue
+        if modes[c] == "projected":
+            sigma[c] = CLICK_SIGMA_PX  # along the line the click's own error remains
             continue
         p = np.array(current[c])
         s2 = 0.0
@@ -187,6 +209,7 @@ def refine_corners(
         moved_px={c: round(float(np.hypot(current[c][0] - clicked[c][0], current[c][1] - clicked[c][1])), 3) for c in CORNER_NAMES},
         sigma_px=sigma,
         lines={n: LineReport.of(f) for n, f in fits.items()},
+        mode=dict(modes),
     )
 
 
@@ -239,6 +262,18 @@ def _rolling_median(v: np.ndarray, r: int) -> np.ndarray:
         return np.nanmedian(win, axis=1)
 
 
+def _not_wall(off: np.ndarray, wall: np.ndarray, face: float, ppm: float) -> np.ndarray:
+    """(n, k) True where a candidate offset (n, k) mm is not out at the visible wall's far edge.
+
+    ``wall`` (n,) mm along the normal; the wall shows outside the face where ``-face * wall``
+    is positive, and a candidate further out than half its width belongs to the wall.
+    """
+    out_wall = -face * wall  # mm, > 0: visible outside the face
+    out_cand = -face * np.nan_to_num(off, nan=0.0)
+    visible = out_wall[:, None] > WALL_MIN_PX / ppm
+    return ~(visible & (out_cand > 0.5 * out_wall[:, None]))
+
+
 def face_side(blank: BlankSpec, name: str) -> float:
     """+1 where the key's face lies on the +normal (+y) side of curve ``name``, else -1.
 
@@ -253,11 +288,14 @@ def face_side(blank: BlankSpec, name: str) -> float:
 def snap_polyline(
     gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
     search_px: float = CURVE_SEARCH_PX, length: float | None = None,
+    size: tuple[int, int] | None = None, wall_depth: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Snap a polyline (n, 2) mm to its face edge along the normals (``face``: see face_side).
 
     Within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere:
     there the offset from the polyline of the nearest snapped point is carried on.
+    With the photo's ``size`` (w, h) px and the wall's depth (mm), candidates beyond half the
+    predicted width of the visible wall (``walls.wall_offsets``) are not the face edge.
     Returns the snapped points (m, 2) mm, a weak mask (m,), the SNR (m,), and the median SNR.
     """
     base, nrm = densify(poly_mm, CURVE_STEP_PX / ppm)
@@ -268,11 +306,21 @@ def snap_polyline(
     off, st = hits.offset.copy(), hits.strength.copy()
     snr = st / hits.noise
     fm_off, fm_st = hits.facemost(face, FACE_SNR * hits.noise)
+    if size is not None and wall_depth > 0:
+        wall_ok = _not_wall(fm_off[:, None], wall_offsets(H, size, wall_depth, base, nrm), face, ppm)[:, 0]
+        fm_st = np.where(wall_ok, fm_st, 0.0)
     best = np.nan_to_num(fm_off)
     strong = fm_st >= FACE_SNR * hits.noise
     typical = float(np.median(fm_st[strong])) if strong.any() else 0.0
     inner = np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not a window-edge artefact
     usable = (snr >= FACE_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off) & inner
+    # A faint edge further towards the face than a strong one means the strong one is a wall or
+    # a shadow seen through a notch: then the face edge is too weak here to say, not the strong one.
+    faint_off, _ = hits.facemost(face, FAINT_SNR * hits.noise, rel=0.0)
+    outward = -face * (np.nan_to_num(off) - np.nan_to_num(faint_off)[:, None])
+    usable &= outward <= 1.0 / ppm
+    if size is not None and wall_depth > 0:
+        usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
     # Continuity: among usable candidates, take the one closest to the neighbours' consensus.
     r = 12  # samples either side (6 px): long enough to outvote clutter, short enough to bend
     cons = _rolling_median(np.where(strong, best, np.nan), r)
@@ -404,7 +452,10 @@ def refine_curve(
     ppm = px_per_mm(H, blank)
     mm = apply_h(np.linalg.inv(H), np.asarray(clicks_px, dtype=float))
     mm = mm[np.argsort(mm[:, 0], kind="stable")]
-    pts, weak, snr, med = snap_polyline(gray, H, mm, ppm, face_side(blank, name), length=blank.length)
+    depth = blank.thickness - blank.rib_thickness if blank.cut is Cut.track else blank.thickness
+    size = (gray.shape[1], gray.shape[0])
+    pts, weak, snr, med = snap_polyline(gray, H, mm, ppm, face_side(blank, name), length=blank.length,
+                                        size=size, wall_depth=depth)
     pts = sharpen_corners(pts, weak, mm, ppm) if SHARPEN else pts
     # Snapping along normals can fold a corner back on itself (x no longer increasing); the
     # pipeline orders points by x, so a fold would become a zig-zag: drop the folded points.

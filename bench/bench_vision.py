@@ -1,0 +1,155 @@
+"""Refinement of clicks and bitting decode on synthetic photos (issue 7).
+
+The cases are the reconstruction benchmark's (``benchmark_cases()``, development seeds) plus the
+same grid on seeds never used in development (``benchmark_cases(new_seeds=True)``), reported
+separately: the hold-out is the honest figure. Every case has sigma = 1 px of noise on every click
+and corner. For each, the pipeline's own curve stage (``plan``) turns the raw clicks and the
+refined annotations into curves on the 0.02 mm grid, scored against the truth; raw and refined
+are measured on the same photos in the same run. Bitting decode is scored on the edge-cut cases
+of blanks with a bitting specification, at 1600x1200.
+
+Prints one Markdown section (bench/run.py splices it into docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.worker.reconstruct.pipeline import ReconstructOptions, plan  # noqa: E402
+from services.worker.synth.cases import benchmark_cases  # noqa: E402
+from services.worker.synth.metrics import corner_errors_px, max_curve_deviation  # noqa: E402
+from services.worker.synth.scene import synthesize  # noqa: E402
+from services.worker.vision.annotate import improve_annotations  # noqa: E402
+from shared.schemas.annotations import parse_annotations  # noqa: E402
+from shared.schemas.blank import BlankSpec, Cut  # noqa: E402
+
+BOUND_MM = {(4000, 3000): 0.05, (1600, 1200): 0.12}
+RATIO_TARGET = 3.0
+DECODE_TARGET = 0.98
+SEED_FILE = ROOT / "shared" / "seed" / "blanks.json"
+
+
+def _blanks() -> dict[str, BlankSpec]:
+    return {b["name"]: BlankSpec.model_validate(b) for b in json.loads(SEED_FILE.read_text())}
+
+
+def _dev(ann, blank, size, truth) -> float:
+    p = plan(ann, blank, size, ReconstructOptions(), {})
+    cj = {"x": p.curves.x.tolist(), **{n: getattr(p.curves, n).tolist() for n in blank.cut.curves}}
+    return max_curve_deviation(cj, truth)
+
+
+def run_case(case, blank: BlankSpec) -> dict:
+    syn = synthesize(blank, case.seed, case.size, tilt_deg=case.tilt_deg, click_sigma=case.click_sigma)
+    t0 = time.perf_counter()
+    image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    decode_s = time.perf_counter() - t0
+    raw = parse_annotations(json.dumps(syn.annotations))
+    t0 = time.perf_counter()
+    better, rep = improve_annotations(image, raw, blank)
+    vision_s = time.perf_counter() - t0
+    out = {
+        "case": case,
+        "raw_mm": _dev(raw, blank, case.size, syn.truth),
+        "refined_mm": _dev(better, blank, case.size, syn.truth),
+        "corner_raw_px": max(corner_errors_px(syn.annotations["corners"], syn.truth).values()),
+        "corner_ref_px": max(corner_errors_px(better.corners.model_dump(), syn.truth).values()),
+        "needs_review": rep["needs_review"],
+        "confidence": rep["confidence"],
+        "vision_s": vision_s,
+        "decode_s": decode_s,
+        "code_ok": None,
+    }
+    if rep["bitting"] is not None and blank.cut is Cut.edge:
+        out["code_ok"] = rep["bitting"]["upper"]["code"] == syn.truth["code"]["upper"]
+    return out
+
+
+def _table(results: list[dict], title: str) -> list[str]:
+    lines = [f"**{title}** ({len(results)} cases)", "",
+             "| photo | raw median / p95 (mm) | refined median / p95 (mm) | target p95 | raw p95 / refined p95 | corners raw → refined, median (px) | result |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for size in sorted({r["case"].size for r in results}, reverse=True):
+        rs = [r for r in results if r["case"].size == size]
+        raw = np.array([r["raw_mm"] for r in rs])
+        ref = np.array([r["refined_mm"] for r in rs])
+        p95r, p95f = np.percentile(raw, 95), np.percentile(ref, 95)
+        ratio = p95r / p95f
+        bound = BOUND_MM[size]
+        ok = p95f <= bound and ratio >= RATIO_TARGET
+        cr = statistics.median(r["corner_raw_px"] for r in rs)
+        cf = statistics.median(r["corner_ref_px"] for r in rs)
+        lines.append(
+            f"| {size[0]}x{size[1]} | {np.median(raw):.3f} / {p95r:.3f} | {np.median(ref):.3f} / {p95f:.3f} | "
+            f"<= {bound:.2f}, >= {RATIO_TARGET:g}x better | {ratio:.2f}x | {cr:.2f} → {cf:.2f} | {'pass' if ok else '**FAIL**'} |"
+        )
+    lines.append("")
+    return lines
+
+
+def main() -> int:
+    blanks = _blanks()
+    dev = benchmark_cases()
+    new = benchmark_cases(new_seeds=True)
+    results = {"dev": [], "new": []}
+    for key, cases in (("dev", dev), ("new", new)):
+        for case in cases:
+            r = run_case(case, blanks[case.blank])
+            results[key].append(r)
+            print(f"{key} {case.name}: raw {r['raw_mm']:.3f} refined {r['refined_mm']:.3f} mm, "
+                  f"corners {r['corner_raw_px']:.2f} -> {r['corner_ref_px']:.2f} px, {r['vision_s']:.2f} s",
+                  file=sys.stderr, flush=True)
+    every = results["dev"] + results["new"]
+    lines = [
+        "## Vision: refinement of clicks and bitting decode",
+        "",
+        "`bench/bench_vision.py`: the reconstruction benchmark's synthetic photos (development seeds) "
+        "and the same grid on seeds never used in development (hold-out), sigma = 1 px on every "
+        "click and corner. Deviation: each case's maximum |y - y_true| (mm) over the 0.02 mm grid "
+        "and the cut's curves, through the pipeline's own curve stage; raw clicks and refined "
+        "annotations on the same photos, in the same run.",
+        "",
+    ]
+    lines += _table(results["new"], "Hold-out seeds (never used in development)")
+    lines += _table(results["dev"], "Development seeds (the reconstruction benchmark's)")
+    # Flags: of the refined cases outside the bounds, how many were flagged for review.
+    outside = [r for r in every if r["refined_mm"] > BOUND_MM[r["case"].size]]
+    flagged = sum(r["needs_review"] for r in outside)
+    inside = [r for r in every if r["refined_mm"] <= BOUND_MM[r["case"].size]]
+    false_flags = sum(r["needs_review"] for r in inside)
+    worse = sum(r["refined_mm"] > r["raw_mm"] for r in every)
+    codes = [r for r in every if r["code_ok"] is not None and r["case"].size == (1600, 1200)]
+    code_rate = sum(r["code_ok"] for r in codes) / len(codes) if codes else float("nan")
+    codes_big = [r for r in every if r["code_ok"] is not None and r["case"].size == (4000, 3000)]
+    code_rate_big = sum(r["code_ok"] for r in codes_big) / len(codes_big) if codes_big else float("nan")
+    big = [r for r in every if r["case"].size == (4000, 3000)]
+    t_med = statistics.median(r["vision_s"] for r in big)
+    lines += [
+        "| check | measured | target | result |",
+        "| --- | --- | --- | --- |",
+        f"| refined cases outside the bounds flagged for review | {flagged} of {len(outside)} | all | {'pass' if flagged == len(outside) else '**FAIL**'} |",
+        f"| refined cases inside the bounds flagged anyway | {false_flags} of {len(inside)} | few | - |",
+        f"| cases where refinement made the curve worse than the raw clicks | {worse} of {len(every)} | none | {'pass' if worse == 0 else '**FAIL**'} |",
+        f"| bitting decode exact, edge cuts (KW1, SC1), 1600x1200 | {code_rate:.0%} of {len(codes)} | >= {DECODE_TARGET:.0%} | {'pass' if code_rate >= DECODE_TARGET else '**FAIL**'} |",
+        f"| bitting decode exact, edge cuts, 4000x3000 | {code_rate_big:.0%} of {len(codes_big)} | - | - |",
+        f"| refinement + decode per 12 MP photo (median, decoded image in memory) | {t_med:.2f} s | - | - |",
+        "| automatic curves (`--auto curves`) | not implemented | within the bounds on >= 90% | **FAIL** |",
+        "| automatic corners (`--auto all`) | not implemented | within 3 px on >= 90% | **FAIL** |",
+        "| `--auto all` per 12 MP photo | not implemented | <= 2 s | **FAIL** |",
+    ]
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
