@@ -110,6 +110,17 @@ def big_synthetic():
     return synthesize(blank, seed=5, size=(2400, 1800))
 
 
+@pytest.fixture(scope="module")
+def huge_synthetic():
+    """A 4000 x 3000 photo: decoding alone takes longer than the tiny limits below."""
+    from services.worker.synth.scene import synthesize
+    from shared.schemas.blank import BlankSpec
+    from tests.services.api.conftest import SEED
+
+    blank = next(BlankSpec.model_validate(b) for b in json.loads(SEED.read_text()) if b["name"] == "TRK-A")
+    return synthesize(blank, seed=5, size=(4000, 3000))
+
+
 def submit(api, syn) -> str:  # noqa: ANN001
     r = api.client.post("/api/jobs", headers=api.h("alice"),
                         files={"photo": ("k.jpg", syn.jpeg, "image/jpeg")},
@@ -155,15 +166,15 @@ def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settin
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("soft", "hard", "words"),
-    [(0.3, 60.0, "took longer than the 0.3 s limit"),
-     (60.0, 0.25, "killed at the hard time limit of 0.25 s")],
+    [(0.1, 60.0, "took longer than the 0.1 s limit"),
+     (60.0, 0.1, "killed at the hard time limit of 0.1 s")],
 )
-def test_time_limits_fail_the_job_saying_which(data_dir, workers, big_synthetic, soft, hard, words):
+def test_time_limits_fail_the_job_saying_which(data_dir, workers, huge_synthetic, soft, hard, words):
     settings = Settings(data_dir=data_dir, task_soft_time_limit_s=soft, task_time_limit_s=hard)
     api = make_api(settings)  # SQLite and the embedded broker: the limits are the worker's
     workers(settings, extra_env={"KEYPRINT_TASK_SOFT_TIME_LIMIT_S": str(soft),
                                      "KEYPRINT_TASK_TIME_LIMIT_S": str(hard)})
-    job_id = submit(api, big_synthetic)
+    job_id = submit(api, huge_synthetic)
     job, _ = wait_for(api, job_id, {"failed", "slicing", "ready"}, timeout=90)
     assert job["status"] == "failed"
     assert job["error"] == f"reconstructing: {words}"
