@@ -86,7 +86,7 @@ def create_app(
     maintenance: bool = True,
 ) -> FastAPI:
     """The API for these settings: opens (and migrates) the database, builds the Celery sender."""
-    from services.api.routes import blanks, events, health, jobs, printers
+    from services.api.routes import blanks, events, health, jobs, me, printers
     from services.api.web import mount
     from services.worker.celery_app import make_celery
 
@@ -104,7 +104,7 @@ def create_app(
     app.state.maintenance = maintenance
     app.state.metrics = Metrics(db)
     install_error_handlers(app)
-    for module in (jobs, blanks, printers, events, health):
+    for module in (jobs, blanks, printers, events, health, me):
         app.include_router(module.router)
     mount(app)
     app.add_middleware(BodyLimit, limit_bytes=int(settings.max_upload_mb * MB) + FORM_SLACK,

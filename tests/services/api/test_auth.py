@@ -85,3 +85,10 @@ def test_blanks_need_an_operator_to_change(sqlite_api):
 )
 def test_role_ranks(actual, required, ok):
     assert has_role(actual, required) is ok
+
+
+def test_me_names_the_token_and_its_role(sqlite_api):
+    assert sqlite_api.client.get("/api/me", headers=sqlite_api.h("olga")).json()["role"] == "operator"
+    me = sqlite_api.client.get("/api/me", headers=sqlite_api.h("alice")).json()
+    assert me["name"] == "alice" and me["role"] == "submitter"
+    assert sqlite_api.client.get("/api/me").status_code == 401
