@@ -455,9 +455,10 @@ class PrintRunner:
         start = p.first_sent if p.first_sent is not None else now
         end = p.last_ack if (result == "completed" and p.last_ack is not None) else now
         elapsed = max(0.0, end - start)
-        gaps = [b - a for a, b in zip(p.temp_times, p.temp_times[1:], strict=False)]
-        if p.temp_times and p.first_sent is not None:
-            gaps.append(p.temp_times[0] - p.first_sent)
+        # The longest stretch without a temperature, from the first line sent to the end: a
+        # max gap of 2.5 s or less means at least 0.4 Hz throughout.
+        marks = [start, *[t for t in p.temp_times if t >= start], end]
+        gaps = [b - a for a, b in zip(marks, marks[1:], strict=False)]
         self._outcome = PrintOutcome(
             result, reason, p.lines_sent, p.job.lines_total, self.proto.resends - p.resends_at_start,
             round(elapsed, 4), round(p.lines_sent / elapsed, 2) if elapsed > 0 else 0.0,

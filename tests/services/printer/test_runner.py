@@ -88,7 +88,7 @@ def test_status_reports_progress_layers_eta_and_temperatures(simulated_printer, 
     assert layers == sorted(layers) and layers[-1] in (3, 4)
     with_eta = [s.progress for _, s in printing if s.progress.eta_s is not None]
     assert with_eta and with_eta[0].eta_s > with_eta[-1].eta_s
-    assert outcome.temperature_samples >= 0.4 * outcome.elapsed_s
+    assert outcome.temperature_max_gap_s <= 2.5
 
 
 def test_temperatures_keep_arriving_during_a_long_stream(simulated_printer, runners, tmp_path):
@@ -101,8 +101,8 @@ def test_temperatures_keep_arriving_during_a_long_stream(simulated_printer, runn
     outcome = runner.wait(60)
     assert outcome is not None and outcome.result == "completed"
     assert outcome.elapsed_s > 3
-    assert outcome.temperature_samples >= 0.4 * outcome.elapsed_s
-    assert outcome.temperature_max_gap_s is not None and outcome.temperature_max_gap_s <= 2.5
+    assert outcome.temperature_samples >= 2
+    assert outcome.temperature_max_gap_s is not None and outcome.temperature_max_gap_s <= 2.5  # >= 0.4 Hz
 
 
 def test_without_autoreport_temperatures_are_polled(simulated_printer, runners, tmp_path):
@@ -115,9 +115,9 @@ def test_without_autoreport_temperatures_are_polled(simulated_printer, runners, 
     runner.start(path)
     outcome = runner.wait(60)
     assert outcome is not None and outcome.result == "completed"
-    assert outcome.temperature_samples >= 0.4 * outcome.elapsed_s
+    assert outcome.temperature_max_gap_s <= 2.5
     log = Path(printer._log_file.name).read_text().splitlines()
-    assert log.count("M105") >= 2 and log.count("M105") >= 0.4 * outcome.elapsed_s
+    assert log.count("M105") >= 2
 
 
 def test_thermal_runaway_fails_the_print_and_heaters_off_is_attempted(simulated_printer, runners, gcode_file):
