@@ -3,8 +3,8 @@
 
 import { identify, session, signOut, atLeast } from "./auth.js";
 import { getToken } from "./api.js";
-import { h, clear } from "./dom.js";
-import { onStreamState, startLive, stopLive, streamStatus } from "./store.js";
+import { h, clear, toast } from "./dom.js";
+import { on, onStreamState, startLive, stopLive, streamStatus } from "./store.js";
 
 const ROUTES = [
   { re: /^\/$/, page: () => import("./farm.js"), title: "Farm", nav: "/" },
@@ -98,6 +98,15 @@ document.addEventListener("click", (ev) => {
 window.addEventListener("popstate", route);
 window.addEventListener("keyprint:unauthorized", () => {
   if (location.pathname !== "/signin") { signOut(); stopLive(); navigate("/signin", { replace: true }); }
+});
+
+// A toast when a job the page knew about finishes or needs a person, whatever page is open.
+const ENDINGS = { completed: "ok", failed: "error", interrupted: "error", ready: "info" };
+on((kind, job, old) => {
+  if (kind !== "job" || !old || old.status === job.status || !ENDINGS[job.status]) return;
+  if (job.status === "ready" && !atLeast("operator")) return;
+  const what = job.status === "ready" ? "is ready for approval" : `${job.status}${job.printer ? ` on ${job.printer}` : ""}`;
+  toast(h("span", {}, h("a", { href: `/jobs/${job.id}` }, `Job ${job.id.slice(0, 8)}`), ` ${what}${job.error ? `: ${job.error}` : ""}`), ENDINGS[job.status]);
 });
 
 route();

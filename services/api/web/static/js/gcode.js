@@ -118,7 +118,7 @@ function extrusionBounds(layers) {
 }
 
 /** Draw one layer (and the one below, faint) onto a 2D canvas context, fitted to the bounds. */
-export function drawLayer(ctx, width, height, parsed, index, { showTravel = true } = {}) {
+export function drawLayer(ctx, width, height, parsed, index, { showTravel = true, view = null } = {}) {
   ctx.fillStyle = "#11151c";
   ctx.fillRect(0, 0, width, height);
   const { bounds, layers } = parsed;
@@ -129,8 +129,10 @@ export function drawLayer(ctx, width, height, parsed, index, { showTravel = true
   const s = Math.min((width - 2 * pad) / bw, (height - 2 * pad) / bh);
   const ox = (width - bw * s) / 2 - bounds.minX * s;
   const oy = (height + bh * s) / 2 + bounds.minY * s; // G-code y up, canvas y down
-  const X = (v) => ox + v * s;
-  const Y = (v) => oy - v * s;
+  // view: the person's zoom and pan on top of the fit, screen' = a · screen + (bx, by)
+  const a = view ? view.a : 1, bx = view ? view.bx : 0, by = view ? view.by : 0;
+  const X = (v) => a * (ox + v * s) + bx;
+  const Y = (v) => a * (oy - v * s) + by;
   // grid, 1 mm (5 mm bold)
   ctx.lineWidth = 1;
   for (let g = Math.floor(bounds.minX); g <= Math.ceil(bounds.maxX); g++) {
@@ -141,7 +143,7 @@ export function drawLayer(ctx, width, height, parsed, index, { showTravel = true
     ctx.strokeStyle = g % 5 === 0 ? "#2a3342" : "#1b212b";
     ctx.beginPath(); ctx.moveTo(X(bounds.minX) - 8, Y(g)); ctx.lineTo(X(bounds.maxX) + 8, Y(g)); ctx.stroke();
   }
-  const lineW = Math.max(1, Math.min(0.42 * s, 6));
+  const lineW = Math.max(1, Math.min(0.42 * s * a, 24));
   const strokeMoves = (moves, styleOf, widthOf) => {
     let last = -1;
     for (let i = 0; i < moves.length; i += 5) {

@@ -44,13 +44,14 @@ export async function render(main, [id]) {
   const rectBox = h("div", { class: "media-box", id: "rectified-box" });
   const refBox = h("div", { class: "media-box", id: "reference-box" });
   const stlBox = h("div", { class: "viewer-box", id: "stl-view" }, h("p", { class: "muted placeholder" }, "The 3D model appears when reconstruction finishes."));
-  const gcodeCanvas = h("canvas", { class: "gcode-canvas", id: "gcode-canvas", role: "img", "aria-label": "G-code layer view" });
+  const gcodeCanvas = h("canvas", { class: "gcode-canvas", id: "gcode-canvas", role: "img", "aria-label": "G-code layer view: wheel to zoom, drag to pan, double-click to fit" });
   const layerSlider = h("input", { type: "range", id: "layer-slider", min: "0", max: "0", value: "0", "aria-label": "Layer", disabled: true });
   const layerLabel = h("output", { for: "layer-slider", id: "layer-label" }, "—");
   const travel = h("input", { type: "checkbox", id: "show-travel", checked: true });
   const gcodeBox = h("div", { class: "gcode-box", id: "gcode-view" }, gcodeCanvas,
     h("div", { class: "layer-controls" }, h("label", { for: "layer-slider" }, "Layer"), layerSlider, layerLabel,
       h("label", { class: "check" }, travel, " travel moves")));
+  const gview = { a: 1, bx: 0, by: 0 }; // the G-code view's zoom and pan
   const downloads = h("ul", { class: "downloads", id: "downloads" });
   const audit = h("tbody", {});
 
@@ -224,12 +225,44 @@ export async function render(main, [id]) {
       return;
     }
     const i = Number(layerSlider.value);
-    drawLayer(ctx, w, hh, parsed, i, { showTravel: travel.checked });
+    drawLayer(ctx, w, hh, parsed, i, { showTravel: travel.checked, view: gview });
     const L = parsed.layers[i];
     layerLabel.textContent = L ? `${i + 1} / ${parsed.layers.length} · z ${L.z.toFixed(2)} mm` : "—";
   }
-  layerSlider.addEventListener("input", drawGcode);
+  // While the job prints, the layer view follows the printer until the person moves the slider.
+  let followPrint = true;
+  layerSlider.addEventListener("input", () => { followPrint = false; drawGcode(); });
+  function followLayer() {
+    const layer = job.progress?.layer;
+    if (!followPrint || !parsed || !["printing", "paused"].includes(job.status) || !layer) return;
+    const i = Math.max(0, Math.min(parsed.layers.length - 1, layer - 1));
+    if (Number(layerSlider.value) !== i) { layerSlider.value = String(i); drawGcode(); }
+  }
   travel.addEventListener("change", drawGcode);
+  // wheel zooms at the cursor, drag pans, double-click fits again
+  gcodeCanvas.addEventListener("wheel", (ev) => {
+    if (!parsed) return;
+    ev.preventDefault();
+    const r = gcodeCanvas.getBoundingClientRect();
+    const mx = ev.clientX - r.left, my = ev.clientY - r.top;
+    const f = Math.exp(-ev.deltaY * (ev.deltaMode === 1 ? 0.05 : 0.0015));
+    const na = Math.max(0.5, Math.min(gview.a * f, 40));
+    const k = na / gview.a;
+    gview.bx = mx - k * (mx - gview.bx);
+    gview.by = my - k * (my - gview.by);
+    gview.a = na;
+    drawGcode();
+  }, { passive: false });
+  let gdrag = null;
+  gcodeCanvas.addEventListener("pointerdown", (ev) => { gdrag = { x: ev.clientX, y: ev.clientY, bx: gview.bx, by: gview.by }; gcodeCanvas.setPointerCapture(ev.pointerId); });
+  gcodeCanvas.addEventListener("pointermove", (ev) => {
+    if (!gdrag) return;
+    gview.bx = gdrag.bx + ev.clientX - gdrag.x;
+    gview.by = gdrag.by + ev.clientY - gdrag.y;
+    drawGcode();
+  });
+  gcodeCanvas.addEventListener("pointerup", () => { gdrag = null; });
+  gcodeCanvas.addEventListener("dblclick", () => { Object.assign(gview, { a: 1, bx: 0, by: 0 }); drawGcode(); });
   const ro = new ResizeObserver(() => drawGcode());
   ro.observe(gcodeCanvas);
 
@@ -243,7 +276,7 @@ export async function render(main, [id]) {
   const off = on((kind, obj) => {
     if (kind !== "job" || obj.id !== job.id) return;
     job = jobs.get(job.id) || obj;
-    renderHead(); renderTimeline(); renderProgress(); renderFigures(); renderMedia();
+    renderHead(); renderTimeline(); renderProgress(); renderFigures(); renderMedia(); followLayer();
     if (downloads.children.length !== (job.artifacts || []).length + 1) renderDownloads();
     if (job.status !== lastStatus) { lastStatus = job.status; renderAudit(); }
   });

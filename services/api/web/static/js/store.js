@@ -29,9 +29,9 @@ export function onStreamState(fn) {
   return () => stateListeners.delete(fn);
 }
 
-function emit(kind, obj) {
+function emit(kind, obj, old) {
   for (const fn of listeners) {
-    try { fn(kind, obj); } catch (e) { console.error(e); }
+    try { fn(kind, obj, old); } catch (e) { console.error(e); }
   }
 }
 
@@ -53,7 +53,7 @@ export function putJob(j) {
   const old = jobs.get(j.id);
   if (!newer(old, j, "updated_at")) return;
   jobs.set(j.id, j);
-  emit("job", j);
+  emit("job", j, old);
 }
 
 export function startLive() {
