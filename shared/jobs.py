@@ -134,6 +134,9 @@ def _stages_after(stages: dict, current: str, target: str, now: datetime) -> dic
     iso = now.isoformat()
     if current in out and out[current].get("finished_at") is None:
         out[current]["finished_at"] = iso
+    if current == JobStatus.paused.value and target == JobStatus.printing.value and target in out:
+        out[target]["finished_at"] = None  # resumed: the print started when it first started
+        return out
     out[target] = {"started_at": iso, "finished_at": iso if JobStatus(target).terminal else None}
     return out
 

@@ -213,7 +213,10 @@ def sweep_stale(session: Session, stale_s: float) -> list[str]:
         p.state, p.job_id, p.progress = PrinterState.offline.value, None, None
         p.error = "printer daemon stopped reporting"
         session.flush()
-        _interrupt_jobs_on(session, p.name, "printer daemon stopped reporting", "system")
+        if _interrupt_jobs_on(session, p.name, "printer daemon stopped reporting", "system"):
+            # if the daemon was only cut off from us, its printer must not go on with a print we
+            # have declared interrupted: it gets a cancel with its next report
+            queue_command_for_job(session, p.name, PrinterCommand.cancel.value, actor="system")
         audit(session, "system", "offline", printer=p.name, detail=f"no report for {stale_s:g} s")
         _publish_printer(session, p)
     return [p.name for p in stale]

@@ -83,7 +83,9 @@ def test_commands_are_delivered_once_and_follow_the_state(api, synthetic):
     assert api.client.post("/api/printers/p1/resume", headers=api.h("olga")).status_code == 202
     assert report(api, "p1", "paused", job_id, 6.0) == ["resume"]
     report(api, "p1", "printing", job_id, 7.0)
-    assert api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()["status"] == "printing"
+    resumed = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
+    assert resumed["status"] == "printing"
+    assert resumed["stages"]["printing"]["started_at"] < resumed["stages"]["paused"]["started_at"]
     assert api.client.post("/api/printers/p1/emergency-stop", headers=api.h("olga")).status_code == 202
     assert report(api, "p1", "printing", job_id, 7.0) == ["emergency-stop"]
     job = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
@@ -131,6 +133,8 @@ def test_a_silent_printer_goes_offline_and_its_job_is_interrupted(api, synthetic
     assert p["state"] == "offline" and p["job_id"] is None
     job = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
     assert job["status"] == "interrupted" and job["error"] == "printer daemon stopped reporting"
+    # a daemon that was only cut off is told to stop the print we declared interrupted
+    assert report(api, "p1", "printing", job_id, 11.0) == ["cancel"]
     assert register(api)["state"] == "connecting"  # the daemon comes back
 
 
