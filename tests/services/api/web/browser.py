@@ -45,6 +45,7 @@ class ConsoleLog:
 def screenshot(page, name: str) -> Path:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
+    page.evaluate("window.scrollTo(0, 0)")  # the sticky top bar stays at the top of a full-page shot
     page.screenshot(path=str(path), full_page=True)
     return path
 
