@@ -105,3 +105,23 @@ def test_an_inside_out_mesh_is_flipped():
     mesh, warnings = validate_mesh(inverted)
     assert mesh.volume == pytest.approx(600.0)
     assert warnings
+
+
+def test_a_closed_mesh_with_a_non_manifold_edge_is_sliced_as_is():
+    # two boxes sharing only an edge: four faces meet there, yet every edge has its reverse
+    a = trimesh.creation.box([10, 10, 3])
+    b = trimesh.creation.box([10, 10, 3])
+    b.apply_translation([10, 10, 0])
+    both = trimesh.util.concatenate([a, b])
+    both.merge_vertices()
+    assert not both.is_watertight
+    mesh, warnings = validate_mesh(both, "key.stl")
+    assert mesh.volume == pytest.approx(600.0)
+    assert any("non-manifold" in w for w in warnings)
+
+
+def test_faces_with_a_repeated_vertex_are_dropped_silently():
+    box = trimesh.creation.box([20, 10, 3])
+    faces = np.vstack([box.faces, [[0, 0, 1]]])
+    mesh, warnings = validate_mesh(trimesh.Trimesh(box.vertices, faces, process=False))
+    assert len(mesh.faces) == 12 and mesh.is_watertight and warnings == ()
