@@ -137,3 +137,60 @@ def test_backoff_grows_and_is_capped():
     assert all(0.5 <= backoff_s(0) <= 1.0 for _ in range(20))
     assert all(backoff_s(10) <= 60 for _ in range(20))
     assert max(backoff_s(3) for _ in range(50)) > max(backoff_s(0) for _ in range(50))
+
+
+class _Request:
+    def __init__(self, retries: int):
+        self.retries = retries
+
+
+class _Retry(Exception):
+    pass
+
+
+class StageTaskDouble:
+    """What ``_run`` uses of a bound Celery task: its app's settings, the retry count, ``retry``."""
+
+    def __init__(self, settings, retries: int):  # noqa: ANN001
+        self.app = type("App", (), {"keyprint_settings": settings})()
+        self.request = _Request(retries)
+        self.retried_with: dict | None = None
+
+    def retry(self, **kwargs):  # noqa: ANN003
+        self.retried_with = kwargs
+        return _Retry()
+
+
+def test_a_transient_error_retries_with_backoff_then_gives_up(sqlite_settings, synthetic):
+    from services.worker.tasks import MAX_RETRIES, _run
+
+    job_id = new_job(sqlite_settings, synthetic)
+
+    def database_went_away(db, settings, job_id):  # noqa: ANN001
+        raise OperationalError("UPDATE jobs", {}, Exception("server closed the connection unexpectedly"))
+
+    task = StageTaskDouble(sqlite_settings, retries=2)
+    with pytest.raises(_Retry):
+        _run(task, JobStatus.reconstructing, job_id, database_went_away)
+    assert 0 < task.retried_with["countdown"] <= 4 and task.retried_with["max_retries"] == MAX_RETRIES
+    assert job(sqlite_settings, job_id).status == JobStatus.submitted  # nothing failed yet
+
+    task = StageTaskDouble(sqlite_settings, retries=MAX_RETRIES)
+    assert _run(task, JobStatus.reconstructing, job_id, database_went_away) == "failed"
+    j = job(sqlite_settings, job_id)
+    assert j.status == JobStatus.failed
+    assert j.error.startswith(f"reconstructing: gave up after {MAX_RETRIES} retries: OperationalError")
+
+
+def test_a_bug_fails_the_job_with_its_type_instead_of_retrying(sqlite_settings, synthetic):
+    from services.worker.tasks import _run
+
+    job_id = new_job(sqlite_settings, synthetic)
+
+    def bug(db, settings, job_id):  # noqa: ANN001
+        raise ZeroDivisionError("division by zero")
+
+    task = StageTaskDouble(sqlite_settings, retries=0)
+    assert _run(task, JobStatus.reconstructing, job_id, bug) == "failed"
+    assert task.retried_with is None
+    assert job(sqlite_settings, job_id).error == "reconstructing: internal error: ZeroDivisionError: division by zero"
