@@ -97,6 +97,7 @@ def bench_key(name: str, stl: Path, profile: PrinterProfile, options: SliceOptio
     wall_ours, wall_exe, wall_backend = (statistics.median(walls[k]) for k in ("ours", "exe", "backend"))
     prusa_text = prusa_g.read_text()
     motion_on_prusa = estimate_time(parse_gcode(prusa_text), profile, "classic_jerk").total_s
+    ours_classic = estimate_time(parse_gcode(ours_g.read_text()), profile, "classic_jerk").total_s
     check_ours = check_gcode(ours_g.read_text(), mesh, profile)
     check_prusa = check_gcode(prusa_text, mesh, profile)
     return {
@@ -109,6 +110,7 @@ def bench_key(name: str, stl: Path, profile: PrinterProfile, options: SliceOptio
         "time_ours": ours.time_s,
         "time_prusa": theirs.time_s,
         "motion_on_prusa": motion_on_prusa,
+        "ours_classic": ours_classic,
         "vol_mesh": float(mesh.volume),
         "vol_ours": check_ours.stats["extruded_mm3"],
         "vol_prusa": check_prusa.stats["extruded_mm3"],
@@ -141,11 +143,14 @@ def main() -> int:
         f"{options.perimeters} perimeters, 100% rectilinear infill, 1 skirt loop; keys reconstructed from "
         f"synthetic {PHOTO_SIZE[0]}x{PHOTO_SIZE[1]} photos. Wall times are medians of {RUNS} interleaved runs in this "
         "process; \"PrusaSlicer\" is the bare `prusa-slicer` process on the same placed STL and config "
-        "(the backend call adds our STL export and parsing)."
+        "(the backend call adds our STL export and parsing). The built-in estimate plans with junction "
+        "deviation 0.013 mm, as the D300 profile says its Marlin 2 does; PrusaSlicer 2.5's estimator "
+        "only knows classic jerk (8 mm/s here), so the table also gives our model in classic-jerk mode, "
+        "on our G-code and on PrusaSlicer's."
     )
     out.append("")
-    out.append("| key | triangles | layers | built-in s | PrusaSlicer s (backend) | ratio | est. built-in | est. PrusaSlicer | Δ | our model on PrusaSlicer's G-code | vol built-in / mesh | vol PrusaSlicer / mesh | built-in / PrusaSlicer | checker built-in | checker PrusaSlicer |")
-    out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
+    out.append("| key | triangles | layers | built-in s | PrusaSlicer s (backend) | ratio | est. built-in | est. PrusaSlicer | Δ | built-in, classic jerk | our model on PrusaSlicer's G-code | vol built-in / mesh | vol PrusaSlicer / mesh | built-in / PrusaSlicer | checker built-in | checker PrusaSlicer |")
+    out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
     ok_wall = ok_time = ok_vol = ok_check = True
     ratios = []
     for r in rows:
@@ -161,7 +166,8 @@ def main() -> int:
         out.append(
             f"| {r['name']} | {r['triangles']} | {r['layers']} | {r['wall_ours']:.2f} | "
             f"{r['wall_exe']:.2f} ({r['wall_backend']:.2f}) | {ratio:.2f} | {r['time_ours'] / 60:.1f} min | "
-            f"{r['time_prusa'] / 60:.1f} min | {dt:+.1%} | {r['motion_on_prusa'] / 60:.1f} min ({cross:+.1%}) | "
+            f"{r['time_prusa'] / 60:.1f} min | {dt:+.1%} | {r['ours_classic'] / 60:.1f} min "
+            f"({r['ours_classic'] / r['time_prusa'] - 1:+.1%}) | {r['motion_on_prusa'] / 60:.1f} min ({cross:+.1%}) | "
             f"{vo:+.1%} | {vp:+.1%} | {vv:+.1%} | {'pass' if r['check_ours'].ok else 'FAIL'} | "
             f"{'pass' if r['check_prusa'].ok else 'FAIL'} |"
         )
