@@ -24,7 +24,8 @@ RUN mkdir -p shared services \
 COPY shared ./shared
 COPY services ./services
 COPY examples ./examples
-RUN pip install --no-deps .
+# Editable, so that data beside the code (migrations, seeds, static files) is used in place.
+RUN pip install --no-deps -e .
 
 # An unprivileged user; `dialout` owns /dev/ttyUSB* on Debian hosts, so the daemon can open the port.
 RUN useradd --create-home --uid 10001 --groups dialout keyprint \
