@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from services.worker.synth.scene import synthesize
 from shared.schemas.blank import BlankSpec
@@ -254,8 +255,16 @@ def test_dashboard_story(server, photo, browser):
     for field, value in {"name": "TRK-UI", "length": "31", "width": "8.4", "thickness": "2.3",
                          "rib_thickness": "1.1", "handle_length": "22", "handle_width": "20"}.items():
         op.fill(f"#nb-{field}", value)
+    # a reference photograph of the new blank, 321 px wide
+
+    ref = photo_path.parent / "trk-ui.png"
+    Image.new("RGB", (321, 160), (200, 190, 170)).save(ref)
+    op.set_input_files("#nb-reference_image", str(ref))
     op.click("form.add-blank button[type=submit]")
-    op.wait_for_selector(".blank-card[data-blank='TRK-UI'] img.ref-img[src^='blob:']")
+    img = ".blank-card[data-blank='TRK-UI'] img.ref-img[src^='blob:']"
+    op.wait_for_selector(img)
+    op.wait_for_function(f"document.querySelector(\"{img}\").naturalWidth > 0")
+    assert op.evaluate(f"document.querySelector(\"{img}\").naturalWidth") == 321
     screenshot(op, "10-blanks-operator")
 
     # the submitter's open job page followed along without a reload
