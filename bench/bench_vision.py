@@ -35,6 +35,7 @@ from shared.schemas.blank import BlankSpec, Cut  # noqa: E402
 
 BOUND_MM = {(4000, 3000): 0.05, (1600, 1200): 0.12}
 RATIO_TARGET = 3.0
+HOLDOUT_TILTS = (6.0, 33.0)
 DECODE_TARGET = 0.98
 SEED_FILE = ROOT / "shared" / "seed" / "blanks.json"
 
@@ -100,7 +101,7 @@ def _table(results: list[dict], title: str) -> list[str]:
 def main() -> int:
     blanks = _blanks()
     dev = benchmark_cases()
-    new = benchmark_cases(new_seeds=True)
+    new = benchmark_cases(new_seeds=True, tilts=HOLDOUT_TILTS)  # half the grid: the 6-minute budget
     results = {"dev": [], "new": []}
     for key, cases in (("dev", dev), ("new", new)):
         for case in cases:

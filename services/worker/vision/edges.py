@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+SATURATED = 250.0  # grey level at which a photo's highlights are clipped
 STEP_MONOTONE = 0.6  # |I+ - I-| / (|I+ - Ic| + |Ic - I-|): 1 for a clean step, ~0 for a thin line
 
 
@@ -157,6 +158,11 @@ def find_edges(
     mono = np.abs(p_hi - p_lo) / np.maximum(np.abs(p_hi - p_c) + np.abs(p_c - p_lo), 1e-9)
     if span:
         valid &= mono >= STEP_MONOTONE
+    # Clipped highlights (glare) carry no edge: the brightness stops at white, so the boundary of
+    # a saturated blob is an edge of the glare, not of the key.
+    sat_lo = prof[rows, np.clip(i - 2, 0, m - 1)]
+    sat_hi = prof[rows, np.clip(i + 2, 0, m - 1)]
+    valid &= np.maximum(sat_lo, sat_hi) < SATURATED
     sc = np.where(valid, sc, 0.0)
     if orient_min > 0 and valid.any():
         cand = base[:, None, :] + np.where(valid, off, 0.0)[..., None] * normal[:, None, :]

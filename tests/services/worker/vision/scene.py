@@ -71,9 +71,11 @@ def render(
         code = _random_code(rng, blank.bitting)
         heights = depth_heights(blank.bitting, code)
 
-        def edge(xx, heights=heights):
-            xx = np.asarray(xx, float)
-            return cut_profile(xx.reshape(-1), w, blank.bitting, heights).reshape(xx.shape)
+        fine = np.linspace(-1.0, L + 1.0, int((L + 2.0) / 0.001) + 1)
+        table = cut_profile(fine, w, blank.bitting, heights)  # piecewise linear: 1 um table is exact enough
+
+        def edge(xx, fine=fine, table=table):
+            return np.interp(np.asarray(xx, float), fine, table)
 
         fns = {"upper": edge}
     truth = {k: f(x) for k, f in fns.items()}
@@ -146,7 +148,7 @@ def render(
     clicks = {}
     for name, yv in truth.items():
         if blank.cut is Cut.track:
-            xs = np.sort(np.concatenate([[0.0, L], rng.uniform(0, L, int(L / 0.8))]))
+            xs = np.sort(np.concatenate([[0.0, L], rng.uniform(0, L, int(L / 0.4))]))
         else:
             kinks = x[1:-1][np.abs(np.diff(yv, 2)) > 1e-6]
             kinks = kinks[np.concatenate([[True], np.diff(kinks) > 0.05])] if len(kinks) else kinks

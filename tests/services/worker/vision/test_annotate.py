@@ -1,0 +1,110 @@
+"""improve_annotations end to end, and ``keyprint reconstruct`` with refinement and --snap-to-code."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from services.worker.bitting.snap import snap_to_code
+from services.worker.vision.annotate import improve_annotations
+from shared.errors import UserError
+from shared.schemas.annotations import Annotations
+from shared.schemas.blank import BlankSpec
+from tests.conftest import REPO
+from tests.services.worker.vision.scene import render
+
+SEED = Path(__file__).resolve().parents[4] / "shared" / "seed" / "blanks.json"
+BLANKS = {b["name"]: BlankSpec.model_validate(b) for b in json.loads(SEED.read_text())}
+SIZE, PPM = (1200, 900), 13.5
+
+
+def scene_annotations(blank, sc) -> Annotations:
+    return Annotations(
+        blank=blank.name,
+        corners={k: tuple(map(float, v)) for k, v in sc.clicked_corners.items()},
+        curves={k: [tuple(map(float, p)) for p in v] for k, v in sc.clicks.items()},
+    )
+
+
+def test_coded_key_is_refined_decoded_and_snapped():
+    blank = BLANKS["SC1"]
+    sc = render(blank, 11, size=SIZE, ppm=PPM)
+    raw = scene_annotations(blank, sc)
+    better, rep = improve_annotations(sc.image, raw, blank, snap_to_code=True)
+    assert rep["bitting"]["upper"]["code"] == sc.code
+    assert rep["bitting"]["upper"]["confidence"] > 0.8
+    assert set(rep["corners"]) == {"O", "P", "R", "Q"}
+    assert all(0 <= c["confidence"] <= 1 for c in rep["corners"].values())
+    assert rep["raw_clicks"]["x"][0] == 0.0 and len(rep["raw_clicks"]["upper"]) == len(rep["raw_clicks"]["x"])
+    assert isinstance(rep["needs_review"], bool)
+    # the snapped curve, read back through the refined corners, is the code's exact edge
+    from services.worker.reconstruct.pipeline import ReconstructOptions, plan
+
+    p = plan(better, blank, (SIZE[0], SIZE[1]), ReconstructOptions(), {})
+    np.testing.assert_allclose(p.curves.upper, snap_to_code(blank, sc.code, p.curves.x), atol=1e-6)
+
+
+def test_without_refinement_the_clicks_pass_through():
+    blank = BLANKS["KW1"]
+    sc = render(blank, 12, size=SIZE, ppm=PPM)
+    raw = scene_annotations(blank, sc)
+    same, rep = improve_annotations(sc.image, raw, blank, refine=False)
+    assert same == raw
+    assert rep["refine"] is False and "corners" not in rep
+    assert rep["bitting"]["upper"]["code"]
+
+
+def test_snap_to_code_needs_a_bitting():
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, 13, size=SIZE, ppm=PPM)
+    with pytest.raises(UserError, match="no bitting"):
+        improve_annotations(sc.image, scene_annotations(blank, sc), blank, snap_to_code=True)
+
+
+def test_missing_corners_are_the_pipelines_user_error():
+    blank = BLANKS["KW1"]
+    sc = render(blank, 12, size=SIZE, ppm=PPM)
+    bad = scene_annotations(blank, sc).model_copy(update={"corners": None})
+    with pytest.raises(UserError):
+        improve_annotations(sc.image, bad, blank)
+
+
+def _run(args, env):
+    return subprocess.run([sys.executable, "-m", "services.cli", "reconstruct", *map(str, args)],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
+
+
+@pytest.mark.slow
+def test_cli_refines_by_default_and_reports_it(tmp_path, cli_env):
+    blank = BLANKS["KW1"]
+    sc = render(blank, 14, size=SIZE, ppm=PPM)
+    photo = tmp_path / "photo.png"
+    cv2.imwrite(str(photo), sc.image)
+    ann = tmp_path / "ann.json"
+    ann.write_text(scene_annotations(blank, sc).model_dump_json())
+    bf = tmp_path / "blank.json"
+    bf.write_text(blank.model_dump_json())
+    env = cli_env
+
+    r = _run([photo, ann, "-o", tmp_path / "a", "--blank-file", bf, "--snap-to-code"], env)
+    assert r.returncode == 0, r.stderr
+    assert "vision:" in r.stdout and "".join(map(str, sc.code)) in r.stdout
+    rep = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert rep["vision"]["bitting"]["upper"]["code"] == sc.code and rep["vision"]["snap_to_code"]
+
+    r = _run([photo, ann, "-o", tmp_path / "b", "--blank-file", bf, "--no-refine"], env)
+    assert r.returncode == 0, r.stderr
+    assert "vision" not in json.loads((tmp_path / "b" / "report.json").read_text())
+
+    track = tmp_path / "track.json"
+    track.write_text(BLANKS["TRK-A"].model_dump_json())
+    r = _run([photo, ann, "-o", tmp_path / "c", "--blank-file", track, "--snap-to-code"], env)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "error" in r.stderr
+    assert not (tmp_path / "c").exists()

@@ -1,0 +1,107 @@
+"""Refinement of clicks on photos rendered by ``scene.py`` (exact truth, sigma = 1 px clicks)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.worker.vision.edges import apply_h, find_edges, fit_line, homography, intersect
+from services.worker.vision.refine import blade_frame, refine_corners, refine_curve
+from shared.schemas.blank import BlankSpec
+from tests.services.worker.vision.scene import curve_deviation, render
+
+SEED = Path(__file__).resolve().parents[4] / "shared" / "seed" / "blanks.json"
+BLANKS = {b["name"]: BlankSpec.model_validate(b) for b in json.loads(SEED.read_text())}
+SIZE, PPM = (1200, 900), 13.5
+
+
+def corner_error(corners: dict, truth: dict) -> float:
+    return max(float(np.hypot(*(np.asarray(corners[k]) - np.asarray(truth[k])))) for k in truth)
+
+
+def test_subpixel_edge_on_a_blurred_step():
+    """A straight blurred step at a known sub-pixel position is found to a few hundredths of a px."""
+    img = np.zeros((60, 80), np.float32)
+    xx = np.arange(80)[None, :].repeat(60, 0).astype(float)
+    edge = 40.37
+    img[:] = 50 + 150 / (1 + np.exp(-(xx - edge) / 0.8))  # smooth step, edge at 40.37 px
+    H = np.eye(3)
+    base = np.column_stack([np.full(20, 38.0), np.linspace(10, 50, 20)])
+    nrm = np.tile([1.0, 0.0], (20, 1))
+    hits = find_edges(img, H, base, nrm, 6.0, 0.5)
+    off, _ = hits.best()
+    np.testing.assert_allclose(38.0 + off, edge, atol=0.03)
+
+
+def test_line_fit_ignores_clutter_points():
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 300, 150)
+    pts = np.column_stack([t, 0.2 * t + 10 + rng.normal(0, 0.15, t.size)])
+    clutter = rng.uniform([0, -50], [300, 100], (60, 2))
+    allp = np.vstack([pts, clutter])
+    pid = np.concatenate([np.arange(150), np.arange(60)])  # clutter shares profiles
+    fit = fit_line(allp, np.ones(len(allp)), pid, tol=1.0, rng=rng)
+    a, b, c = fit.abc
+    assert abs(-a / b - 0.2) < 0.003 and abs(-c / b - 10) < 0.2
+    assert intersect(fit.abc, np.array([1.0, 0.0, -100.0])) is not None
+
+
+@pytest.mark.parametrize("name,seed", [("KW1", 3), ("TRK-A", 4), ("SC1", 5)])
+def test_corners_land_far_closer_than_the_clicks(name, seed):
+    blank = BLANKS[name]
+    sc = render(blank, seed, size=SIZE, ppm=PPM)
+    cr = refine_corners(sc.image, blank, sc.clicked_corners)
+    assert all(cr.refined.values())
+    assert corner_error(cr.corners, sc.corners) < 0.35
+    assert corner_error(cr.corners, sc.corners) < 0.5 * corner_error(sc.clicked_corners, sc.corners)
+    assert all(0 < s < 0.5 for s in cr.sigma_px.values())
+
+
+@pytest.mark.parametrize("name,seed", [("KW1", 3), ("TRK-A", 4)])
+def test_curves_snap_to_the_edge(name, seed):
+    blank = BLANKS[name]
+    sc = render(blank, seed, size=SIZE, ppm=PPM)
+    cr = refine_corners(sc.image, blank, sc.clicked_corners)
+    for cname, clicks in sc.clicks.items():
+        raw = curve_deviation(sc.clicked_corners, clicks, blank, sc.x, sc.truth[cname])
+        rc = refine_curve(sc.image, blank, cr.corners, cname, clicks)
+        ref = curve_deviation(cr.corners, rc.points_px, blank, sc.x, sc.truth[cname])
+        assert rc.refined_fraction > 0.9
+        assert ref < 0.8 * raw, (cname, raw, ref)
+        assert ref < 0.15
+
+
+def test_no_edge_keeps_the_clicks_and_says_so():
+    """On a blank photo nothing can be snapped: corners and curves stay the clicks, all weak."""
+    blank = BLANKS["KW1"]
+    sc = render(blank, 3, size=SIZE, ppm=PPM)
+    flat = np.full_like(sc.image, 128)
+    cr = refine_corners(flat, blank, sc.clicked_corners)
+    assert not any(cr.refined.values())
+    assert cr.corners == cr.clicked
+    rc = refine_curve(flat, blank, sc.clicked_corners, "upper", sc.clicks["upper"])
+    assert rc.weak.all() and rc.refined_fraction == 0.0
+    assert rc.weak_spans_mm
+    # the kept points lie on the clicked polyline
+    H = homography(blade_frame(blank), np.array([sc.clicked_corners[n] for n in "OPRQ"]))
+    mm = apply_h(np.linalg.inv(H), rc.points_px)
+    clicks_mm = apply_h(np.linalg.inv(H), sc.clicks["upper"])
+    clicks_mm = clicks_mm[np.argsort(clicks_mm[:, 0])]
+    np.testing.assert_allclose(mm[:, 1], np.interp(mm[:, 0], clicks_mm[:, 0], clicks_mm[:, 1]), atol=1e-6)
+
+
+def test_glare_does_not_pull_the_curve():
+    """Under a clipped highlight on the blade's middle third the snapped curve stays on the edge
+    (or keeps the clicks): it is never pulled further off than the clicks were."""
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, 6, size=SIZE, ppm=PPM, glare=True)
+    cr = refine_corners(sc.image, blank, sc.clicked_corners)
+    middle = (sc.x > 0.25 * blank.length) & (sc.x < 0.75 * blank.length)
+    for cname, clicks in sc.clicks.items():
+        raw = curve_deviation(sc.clicked_corners, clicks, blank, sc.x[middle], sc.truth[cname][middle])
+        rc = refine_curve(sc.image, blank, cr.corners, cname, clicks)
+        ref = curve_deviation(cr.corners, rc.points_px, blank, sc.x[middle], sc.truth[cname][middle])
+        assert ref <= raw + 0.01, (cname, raw, ref)
