@@ -92,7 +92,7 @@ def main() -> int:
            "(first line sent to last acknowledged) longer than 2.5 s without a reading.", "",
            "| baud | mode | lines/s | limit lines/s | of limit (median) | best run | longest temp. gap s | min. temp. rate Hz | resends |",
            "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for baud, mode, lps, frac, limit, best, gap, hz, resends in rows:
+    for baud, mode, lps, frac, limit, best, gap, _hz, resends in rows:
         mark = " ✅" if mode == "window" and frac >= TARGET else (" ❌" if mode == "window" else "")
         out.append(f"| {baud} | {mode} | {lps:.0f} | {limit:.0f} | {frac:.1%}{mark} | {best:.1%} | {gap:.2f} | {1 / gap if gap else 0:.2f} | {resends} |")
     win = {b: f for b, m, _, f, *_ in rows if m == "window"}
