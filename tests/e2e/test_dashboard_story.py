@@ -256,7 +256,6 @@ def test_dashboard_story(server, photo, browser):
                          "rib_thickness": "1.1", "handle_length": "22", "handle_width": "20"}.items():
         op.fill(f"#nb-{field}", value)
     # a reference photograph of the new blank, 321 px wide
-
     ref = photo_path.parent / "trk-ui.png"
     Image.new("RGB", (321, 160), (200, 190, 170)).save(ref)
     op.set_input_files("#nb-reference_image", str(ref))
