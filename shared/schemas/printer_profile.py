@@ -26,8 +26,8 @@ DEFAULT_START_GCODE = "\n".join(
         "G92 E0",
         "G1 Z2.0 F600",
         "G1 X5 Y20 Z0.3 F6000",
-        "G1 X5 Y120 E12 F1200 ; purge line",
-        "G1 X5.4 Y120 F1200",
+        "G1 X5 Y{purge_y} E12 F1200 ; purge line",
+        "G1 X5.4 Y{purge_y} F1200",
         "G1 X5.4 Y20 E24 F1200",
         "G92 E0",
         "G1 Z2.0 F600",
@@ -123,7 +123,7 @@ class PrinterProfile(BaseModel):
 
     start_gcode: str = Field(
         default=DEFAULT_START_GCODE,
-        description="placeholders {bed_temp} {nozzle_temp} {bed_x} {bed_y} {max_z}",
+        description="placeholders {bed_temp} {nozzle_temp} {bed_x} {bed_y} {max_z} {purge_y}",
     )
     end_gcode: str = Field(default=DEFAULT_END_GCODE)
 
@@ -171,6 +171,7 @@ class PrinterProfile(BaseModel):
             "bed_x": f"{self.bed_x_mm:g}",
             "bed_y": f"{self.bed_y_mm:g}",
             "max_z": f"{self.max_z_mm:g}",
+            "purge_y": f"{min(120.0, self.bed_y_mm - 10.0):g}",  # a 100 mm purge line, or what fits
         }
         out = template
         for k, v in values.items():
