@@ -214,3 +214,62 @@ def test_annotator_places_corners_in_order_and_undoes(page):
     assert (got["afterUndo"], got["again"]) == (2, 3)
     np.testing.assert_allclose(got["round"], [123.25, 456.5], atol=1e-9)
     json.dumps(got)
+
+
+def test_annotator_drag_and_right_click_delete(page):
+    """Dragging a corner moves it (one undo step); a right-click removes a curve point."""
+    buf = io.BytesIO()
+    Image.new("RGB", (1200, 900), (90, 90, 90)).save(buf, "PNG")
+    got = page.evaluate("""async (bytes) => {
+        const {Annotator} = await import('/static/js/annotator.js');
+        const box = document.createElement('div');
+        box.style.cssText = 'position:fixed;left:0;top:0;width:800px;height:600px';
+        document.body.append(box);
+        const a = new Annotator(box);
+        a.resize();
+        await a.load(new Blob([Uint8Array.from(bytes)], {type: 'image/png'}));
+        a.setBlade(30, 9, ['upper']);
+        const fire = (type, [x, y], extra = {}) => {
+          const [px, py] = a.toPage(x, y);
+          a.canvas.dispatchEvent(new PointerEvent(type, {clientX: px, clientY: py, button: 0, bubbles: true, pointerId: 1, ...extra}));
+        };
+        for (const c of [[100, 700], [1100, 650], [1090, 350], [110, 380]]) { fire('pointerdown', c); fire('pointerup', c); }
+        const mode = a.mode;
+        for (const p of [[300, 400], [600, 390], [900, 380]]) { fire('pointerdown', p); fire('pointerup', p); }
+        fire('pointerdown', [1100, 650]); fire('pointermove', [1050, 640]); fire('pointermove', [1000, 630]); fire('pointerup', [1000, 630]);
+        const moved = a.corners.P.map(Math.round);
+        const [px, py] = a.toPage(600, 390);
+        a.canvas.dispatchEvent(new MouseEvent('contextmenu', {clientX: px, clientY: py, bubbles: true, cancelable: true}));
+        const afterDelete = a.curves.upper.map((p) => p.map(Math.round));
+        a.undo();
+        const undoDelete = a.curves.upper.length;
+        a.undo();
+        const undoDrag = a.corners.P.map(Math.round);
+        return {mode, moved, afterDelete, undoDelete, undoDrag, json: a.annotations('KW1')};
+    }""", list(buf.getvalue()))
+    assert got["mode"] == "upper"  # an edge blank has only the upper curve
+    assert got["moved"] == [1000, 630]
+    assert got["afterDelete"] == [[300, 400], [900, 380]]
+    assert got["undoDelete"] == 3
+    assert got["undoDrag"] == [1100, 650]
+    assert set(got["json"]) == {"blank", "corners", "curves"} and set(got["json"]["curves"]) == {"upper"}
+
+
+def test_actions_offered_follow_the_role(page):
+    got = js(page, "auth.js", """
+        const job = {owner: 'sam', status: 'ready'};
+        const other = {owner: 'kim', status: 'ready'};
+        const out = {};
+        for (const [name, role] of [['sam', 'submitter'], ['olga', 'operator'], ['ada', 'admin'], ['d300', 'printer']]) {
+          m.session.name = name; m.session.role = role;
+          out[role] = [m.canOnJob('approve', job), m.canOnJob('cancel', job), m.canOnJob('cancel', other),
+                       m.canControlPrinters(), m.canAddBlanks(), m.canSubmit()];
+        }
+        return out;
+    """)
+    assert got == {
+        "submitter": [False, True, False, False, False, True],
+        "operator": [True, True, True, True, True, True],
+        "admin": [True, True, True, True, True, True],
+        "printer": [False, False, False, False, False, False],
+    }
