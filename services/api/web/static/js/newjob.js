@@ -165,7 +165,9 @@ export async function render(main, _params, query) {
     const rows = [item(!!file, file ? `Photo ${ann.W}×${ann.H} px` : "Photo"), item(!!blank, blank ? `Blank ${blank.name}` : "Blank"), item(nc === 4 && !!Hm, `Corners ${nc}/4`)];
     if (Hm && blank) {
       const w = Math.hypot(ann.corners.P[0] - ann.corners.O[0], ann.corners.P[1] - ann.corners.O[1]);
-      rows.push(h("li", { class: "info" }, h("span", { class: "tick", "aria-hidden": "true" }, "≈"), `${(w / blank.length).toFixed(1)} px/mm along the lower edge`));
+      const ppm = w / blank.length;
+      rows.push(h("li", { class: ppm < 12 ? "warn" : "info" }, h("span", { class: "tick", "aria-hidden": "true" }, ppm < 12 ? "!" : "≈"),
+        `${ppm.toFixed(1)} px/mm along the lower edge${ppm < 12 ? " — low: a closer photo traces the cut more precisely" : ""}`));
     }
     for (const c of ann.curveNames) {
       const pts = ann.curves[c];
@@ -176,6 +178,11 @@ export async function render(main, _params, query) {
         extra = `, ${mm(Math.min(...xs))}–${mm(Math.max(...xs))} mm`;
       }
       rows.push(item(pts.length >= 2, `${c === "upper" ? "Upper" : "Lower"} curve: ${pts.length} point${pts.length === 1 ? "" : "s"}${extra}`));
+      if (Hi && pts.length) {
+        // points off the blade usually mean corners clicked in the wrong order or a slipped click
+        const off = pts.map((p) => apply(Hi, ...p)).filter(([x, y]) => x < -0.5 || x > blank.length + 0.5 || y < -0.3 || y > blank.width + 0.3).length;
+        if (off) rows.push(h("li", { class: "warn" }, h("span", { class: "tick", "aria-hidden": "true" }, "!"), `${off} ${c} point${off === 1 ? " lies" : "s lie"} outside the blade — check the corners' order (O, P, R, Q)`));
+      }
     }
     clear(checklist).append(...rows);
     submit.disabled = problems().length > 0;
