@@ -119,6 +119,8 @@ class SimulatedPrinter:
                 continue
             wake = core.next_wakeup()
             timeout = 0.5 if wake is None else min(0.5, max(0.0, wake - self.clock()))
+            if 0.0 < timeout < 0.0003:
+                continue  # due within a few bytes' time: a sleep would cost a scheduler round trip
             wlist = [self._master] if self._pending else []
             try:
                 r, _, _ = select.select([self._master, self._stop_r], wlist, [], timeout)

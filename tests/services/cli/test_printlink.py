@@ -38,6 +38,7 @@ def simulator(tmp_path: Path):
                 p.kill()
 
 
+@pytest.mark.slow  # two processes start (a few seconds on a busy machine)
 def test_print_completes_with_json_outcome(simulator, tmp_path):
     gcode = tmp_path / "part.gcode"
     commands = write_gcode(gcode, moves=800)
@@ -57,6 +58,7 @@ def test_print_completes_with_json_outcome(simulator, tmp_path):
     assert ran == commands
 
 
+@pytest.mark.slow  # two processes start (a few seconds on a busy machine)
 def test_failed_print_exits_1_with_the_reason(simulator, tmp_path):
     gcode = tmp_path / "part.gcode"
     write_gcode(gcode, moves=800)

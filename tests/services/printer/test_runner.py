@@ -91,6 +91,7 @@ def test_status_reports_progress_layers_eta_and_temperatures(simulated_printer, 
     assert outcome.temperature_max_gap_s <= 2.5
 
 
+@pytest.mark.slow
 def test_temperatures_keep_arriving_during_a_long_stream(simulated_printer, runners, tmp_path):
     path = tmp_path / "long.gcode"
     write_gcode(path, moves=3000, layers=10)
@@ -105,6 +106,7 @@ def test_temperatures_keep_arriving_during_a_long_stream(simulated_printer, runn
     assert outcome.temperature_max_gap_s is not None and outcome.temperature_max_gap_s <= 2.5  # >= 0.4 Hz
 
 
+@pytest.mark.slow
 def test_without_autoreport_temperatures_are_polled(simulated_printer, runners, tmp_path):
     path = tmp_path / "p.gcode"
     write_gcode(path, moves=1400)
@@ -224,8 +226,9 @@ def test_emergency_stop(simulated_printer, runners, tmp_path):
     assert runner.status().state is PrinterState.error
 
 
-def test_repetier_dialect_over_the_pty(simulated_printer, runners, gcode_file):
-    path, commands = gcode_file
+def test_repetier_dialect_over_the_pty(simulated_printer, runners, tmp_path):
+    path = tmp_path / "p.gcode"
+    commands = write_gcode(path, moves=500)
     printer = simulated_printer(instant=True, dialect="repetier", faults="corrupt:0.003,seed:4")
     runner = runners(printer.path)
     runner.connect(5)
