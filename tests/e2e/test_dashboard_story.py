@@ -222,7 +222,8 @@ def test_dashboard_story(server, photo, browser):
             op.click(f"{card} [data-command='emergency-stop']")
             assert "M112" in text_of(op, "dialog.dialog")
             op.click("dialog.dialog button:has-text('Cancel')")
-            assert op.locator("dialog.dialog").count() == 0
+            op.wait_for_selector("dialog.dialog", state="detached", timeout=5_000)
+            assert op.get_attribute(card, "data-state") == "printing"
             # pause and resume from the card; the card follows the daemon's reports
             op.click(f"{card} [data-command='pause']")
             op.wait_for_selector(f"{card}[data-state='paused']", timeout=30_000)
