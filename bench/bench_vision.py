@@ -30,7 +30,7 @@ from services.worker.synth.cases import benchmark_cases  # noqa: E402
 from services.worker.synth.metrics import corner_errors_px, max_curve_deviation  # noqa: E402
 from services.worker.synth.scene import synthesize  # noqa: E402
 from services.worker.vision.annotate import improve_annotations  # noqa: E402
-from shared.schemas.annotations import parse_annotations  # noqa: E402
+from shared.schemas.annotations import Annotations, parse_annotations  # noqa: E402
 from shared.schemas.blank import BlankSpec, Cut  # noqa: E402
 
 BOUND_MM = {(4000, 3000): 0.05, (1600, 1200): 0.12}
@@ -73,6 +73,13 @@ def run_case(case, blank: BlankSpec) -> dict:
     }
     if rep["bitting"] is not None and blank.cut is Cut.edge:
         out["code_ok"] = rep["bitting"]["upper"]["code"] == syn.truth["code"]["upper"]
+        # automatic curves: the corners as clicked, no curve clicks at all
+        bare = Annotations(blank=blank.name, corners=syn.annotations["corners"])
+        t0 = time.perf_counter()
+        auto, arep = improve_annotations(image, bare, blank, auto_curves=True)
+        out["auto_s"] = time.perf_counter() - t0
+        out["auto_mm"] = _dev(auto, blank, case.size, syn.truth)
+        out["auto_review"] = arep["needs_review"]
     return out
 
 
@@ -133,6 +140,9 @@ def main() -> int:
     code_rate = sum(r["code_ok"] for r in codes) / len(codes) if codes else float("nan")
     codes_big = [r for r in every if r["code_ok"] is not None and r["case"].size == (4000, 3000)]
     code_rate_big = sum(r["code_ok"] for r in codes_big) / len(codes_big) if codes_big else float("nan")
+    autos = [r for r in every if "auto_mm" in r]
+    auto_in = sum(r["auto_mm"] <= BOUND_MM[r["case"].size] for r in autos)
+    auto_flag = sum(r["auto_review"] for r in autos if r["auto_mm"] > BOUND_MM[r["case"].size])
     big = [r for r in every if r["case"].size == (4000, 3000)]
     t_med = statistics.median(r["vision_s"] for r in big)
     lines += [
@@ -144,7 +154,10 @@ def main() -> int:
         f"| bitting decode exact, edge cuts (KW1, SC1), 1600x1200 | {code_rate:.0%} of {len(codes)} | >= {DECODE_TARGET:.0%} | {'pass' if code_rate >= DECODE_TARGET else '**FAIL**'} |",
         f"| bitting decode exact, edge cuts, 4000x3000 | {code_rate_big:.0%} of {len(codes_big)} | - | - |",
         f"| refinement + decode per 12 MP photo (median, decoded image in memory) | {t_med:.2f} s | - | - |",
-        "| automatic curves (`--auto curves`) | not implemented | within the bounds on >= 90% | **FAIL** |",
+        f"| automatic curves (`--auto curves`, coded edge cuts only) within the bounds | {auto_in} of {len(autos)} | >= 90% | {'pass' if autos and auto_in >= 0.9 * len(autos) else '**FAIL**'} |",
+        f"| ... automatic curves outside the bounds flagged for review | {auto_flag} of {len(autos) - auto_in} | all | {'pass' if auto_flag == len(autos) - auto_in else '**FAIL**'} |",
+        f"| ... automatic curves, median time per photo (both sizes) | {statistics.median(r['auto_s'] for r in autos) if autos else float('nan'):.2f} s | - | - |",
+        "| automatic curves for track keys and uncoded blanks | not implemented | - | **FAIL** |",
         "| automatic corners (`--auto all`) | not implemented | within 3 px on >= 90% | **FAIL** |",
         "| `--auto all` per 12 MP photo | not implemented | <= 2 s | **FAIL** |",
     ]

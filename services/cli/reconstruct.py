@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="use this blank JSON instead of looking the annotations' blank up in the database")
     p.add_argument("--no-refine", action="store_true",
                    help="use the clicks as they are (default: snap corners and curves to the photo's edges)")
+    p.add_argument("--auto", choices=["curves"], default=None,
+                   help="curves: find a coded blank's cut edge without clicks (the annotations need "
+                   "only the blank and the corners)")
     p.add_argument("--snap-to-code", action="store_true",
                    help="rebuild a coded blank's edge from its decoded bitting at the exact depths")
     p.set_defaults(func=cmd_reconstruct)
@@ -84,12 +87,13 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         raise UserError(f"output directory {str(args.outdir)!r} exists and is not a directory")
     options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
     vision = None
-    if not args.no_refine or args.snap_to_code:  # issue 7: services/worker/vision/annotate.py
+    if not args.no_refine or args.snap_to_code or args.auto:  # issue 7: services/worker/vision/
         from services.worker.vision.annotate import improve_for_photo
 
         annotations, vision = improve_for_photo(
             args.photo, annotations, blank, refine=not args.no_refine,
-            snap_to_code=args.snap_to_code, max_megapixels=settings.max_megapixels)
+            snap_to_code=args.snap_to_code, auto_curves=args.auto == "curves",
+            max_megapixels=settings.max_megapixels)
     try:
         report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options,
                                     report_extra=None if vision is None else {"vision": vision})

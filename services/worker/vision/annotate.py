@@ -20,7 +20,7 @@ from services.worker.bitting.snap import snap_to_code as snap_curve
 from services.worker.reconstruct.photo import load_photo
 from services.worker.reconstruct.pipeline import ReconstructOptions, plan
 from services.worker.vision import confidence as conf
-from services.worker.vision.edges import apply_h, to_gray
+from services.worker.vision.edges import apply_h, homography, to_gray
 from services.worker.vision.refine import CORNER_NAMES, refine_corners, refine_curve
 from shared.errors import UserError
 from shared.files import atomic_write_text
@@ -50,6 +50,23 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
     return out
 
 
+def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
+    """Annotations whose curves are the best-supported code's edge (in the refined corners)."""
+    from services.worker.vision.autocurves import find_code_edge
+    from services.worker.vision.refine import blade_frame, corners_array
+
+    if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
+        raise UserError("automatic curves need the four corners O, P, R, Q (automatic corners are not implemented)")
+    gray = to_gray(image)
+    cr = refine_corners(gray, blank, annotations.corners.model_dump())
+    H = homography(blade_frame(blank), corners_array(cr.corners))
+    curves, info = {}, {}
+    for name in blank.cut.curves:
+        _, edge_mm, info[name] = find_code_edge(gray, blank, cr.corners, name)
+        curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm[::5])]
+    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
+
+
 def improve_annotations(
     image: np.ndarray,
     annotations: Annotations,
@@ -57,16 +74,23 @@ def improve_annotations(
     *,
     refine: bool = True,
     snap_to_code: bool = False,
+    auto_curves: bool = False,
 ) -> tuple[Annotations, dict]:
     """(improved annotations, report) for a decoded photo (h, w, 3) uint8.
+
+    ``auto_curves``: find the cut's curves without clicks (coded blanks only, see
+    ``autocurves``); the annotations then need only the blank and the corners.
 
     Bad annotations raise the pipeline's own ``UserError`` (they are validated first). With
     ``snap_to_code`` a blank without bitting, or a code that breaks MACS, is a ``UserError``.
     """
     t0 = time.perf_counter()
     size = (image.shape[1], image.shape[0])
-    raw_plan = _grid_curves(annotations, blank, size)  # validates the person's annotations
-    report: dict = {"refine": refine, "snap_to_code": snap_to_code}
+    report: dict = {"refine": refine or auto_curves, "snap_to_code": snap_to_code, "auto_curves": auto_curves}
+    if auto_curves:
+        annotations, report["auto"] = _auto_curves(image, annotations, blank)
+        refine = True
+    raw_plan = _grid_curves(annotations, blank, size)  # validates the (person's) annotations
     current = annotations
     if refine:
         gray = to_gray(image)
@@ -128,6 +152,8 @@ def improve_annotations(
         values += [c["confidence"] for c in report["curves"].values()]
     if code is not None:
         values += [c["confidence"] for c in code.values()]
+    if auto_curves:
+        values += [a["confidence"] for a in report["auto"].values()]
     report["confidence"] = conf.overall(values) if values else None
     report["needs_review"] = bool(values) and conf.overall(values) < conf.LOW
     report["seconds"] = round(time.perf_counter() - t0, 4)
@@ -145,11 +171,12 @@ def merge_into_report(outdir: Path, vision: dict) -> dict:
 
 def improve_for_photo(
     photo: Path | bytes, annotations: Annotations, blank: BlankSpec, *, refine: bool = True,
-    snap_to_code: bool = False, max_megapixels: float = 100,
+    snap_to_code: bool = False, auto_curves: bool = False, max_megapixels: float = 100,
 ) -> tuple[Annotations, dict]:
     """``improve_annotations`` on a photo file or its bytes (decoded with the pipeline's checks)."""
     image = load_photo(photo, max_megapixels)
-    return improve_annotations(image, annotations, blank, refine=refine, snap_to_code=snap_to_code)
+    return improve_annotations(image, annotations, blank, refine=refine, snap_to_code=snap_to_code,
+                               auto_curves=auto_curves)
 
 
 def summary_line(vision: dict) -> str:
@@ -161,6 +188,8 @@ def summary_line(vision: dict) -> str:
         parts.append(f"refined corners (moved up to {moved:.1f} px) and {', '.join(snapped) or 'no'} curve(s)")
     for name, dec in (vision.get("bitting") or {}).items():
         parts.append(f"{name} code {dec['code_string']} (confidence {dec['confidence']:.2f})")
+    for name, a in (vision.get("auto") or {}).items():
+        parts.append(f"{name} found without clicks (confidence {a['confidence']:.2f})")
     if vision.get("snap_to_code"):
         parts.append("edge rebuilt from the code")
     if vision.get("confidence") is not None:

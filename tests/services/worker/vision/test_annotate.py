@@ -108,3 +108,26 @@ def test_cli_refines_by_default_and_reports_it(tmp_path, cli_env):
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "error" in r.stderr
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("name,seed", [("SC1", 21), ("KW1", 22)])
+def test_auto_curves_find_a_coded_edge_from_the_corners_alone(name, seed):
+    blank = BLANKS[name]
+    sc = render(blank, seed, size=SIZE, ppm=PPM)
+    bare = Annotations(blank=blank.name, corners={k: tuple(map(float, v)) for k, v in sc.clicked_corners.items()})
+    found, rep = improve_annotations(sc.image, bare, blank, auto_curves=True)
+    assert rep["auto"]["upper"]["code"] == sc.code
+    assert rep["bitting"]["upper"]["code"] == sc.code
+    assert rep["auto"]["upper"]["confidence"] > 0.5, rep["auto"]
+    from tests.services.worker.vision.scene import curve_deviation
+
+    dev = curve_deviation(found.corners.model_dump(), np.array(found.curves.upper), blank, sc.x, sc.truth["upper"])
+    assert dev < 0.15
+
+
+def test_auto_curves_refuse_a_track_blank():
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, 23, size=SIZE, ppm=PPM)
+    bare = Annotations(blank=blank.name, corners={k: tuple(map(float, v)) for k, v in sc.clicked_corners.items()})
+    with pytest.raises(UserError, match="bitting specification"):
+        improve_annotations(sc.image, bare, blank, auto_curves=True)

@@ -1,0 +1,147 @@
+"""Find a coded key's cut edge without clicks: the bitting specification as the curve model.
+
+An edge cut by a code machine can only be one of finitely many shapes: the code's. Between two
+neighbouring cut centres the edge depends only on those two cuts' depths, so a dynamic programme
+over the cuts finds the code whose edge the photo supports best (the sum, over points every pixel
+along x, of the face-edge strength found within a pixel or two of the model's edge, in noise
+units and capped so one glint cannot outvote a flank), with MACS as a hard constraint. The
+winning code's edge is then snapped to the photo like a clicked polyline (``refine``), so the
+result is the traced edge, and the code is decoded from it as usual.
+
+Track keys and blanks without a bitting specification are not handled (a ``UserError``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
+from services.worker.vision.edges import find_edges, homography
+from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
+from services.worker.vision.walls import wall_offsets
+from shared.errors import UserError
+from shared.schemas.blank import BlankSpec, Cut
+
+SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there"
+SEARCH_PX = 3.0  # how far off the model's edge its support is looked for
+MARGIN_FULL = 0.5  # a code beating every one-cut change by this much support per sample scores 1
+
+
+def _model_normals(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    t = np.column_stack([np.gradient(x), np.gradient(y)])
+    t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
+    return np.column_stack([-t[:, 1], t[:, 0]])
+
+
+def _support(gray, H, size, blank, x, y, face, ppm, noise) -> tuple[np.ndarray, float]:
+    """(n,) capped SNR of the face edge near each model point (x, y) mm; and the noise used."""
+    base = np.column_stack([x, y])
+    nrm = _model_normals(x, y)
+    hits = find_edges(gray, H, base, nrm, SEARCH_PX / ppm, 0.5 / ppm, k=3, noise=noise, step_ratio=3.0)
+    st = hits.strength.copy()
+    wall = wall_offsets(H, size, blank.thickness, base, nrm)
+    out_wall = -face * wall
+    out_cand = -face * np.nan_to_num(hits.offset)
+    st[(out_wall[:, None] > 1.5 / ppm) & (out_cand > 0.5 * out_wall[:, None])] = 0.0
+    return np.minimum(st.max(axis=1) / hits.noise, SUPPORT_CAP), hits.noise
+
+
+def find_code_edge(
+    gray: np.ndarray, blank: BlankSpec, corners: dict, name: str = "upper"
+) -> tuple[list[int], np.ndarray, dict]:
+    """The best-supported code for curve ``name``: (code, (n, 2) mm model edge on a 0.02 grid, info).
+
+    ``info``: ``support`` (median capped SNR along the winning edge, 0..SUPPORT_CAP) and
+    ``cut_margin`` (per cut, the support per sample by which the code beats its best one-cut
+    change), ``confidence`` 0..1.
+    """
+    if blank.bitting is None or blank.cut is Cut.track:
+        raise UserError(
+            f"automatic curves need a blank with a bitting specification; {blank.name} "
+            f"({blank.cut.value}) has none: click its curves"
+        )
+    b = blank.bitting
+    H = homography(blade_frame(blank), corners_array(corners))
+    ppm = px_per_mm(H, blank)
+    size = (gray.shape[1], gray.shape[0])
+    face = face_side(blank, name)
+    mirror = name == "lower"
+    centres = cut_centres(b)
+    depths = np.asarray(b.depths, float)
+    nums = list(b.depth_numbers)
+    nd, nc = len(depths), b.cuts
+    half, slope, w = b.root_flat / 2, flank_slope(b), blank.width
+    dx = 1.0 / ppm
+    # The gradient's noise, measured once on wide profiles (a short one is all edge blur).
+    xs0 = np.arange(0.5, blank.length - 0.5, 4 * dx)
+    probe = np.column_stack([xs0, np.full_like(xs0, 0.5 * w)])
+    noise = find_edges(gray, H, probe, np.tile([0.0, 1.0], (len(xs0), 1)), 0.25 * w, 0.5 / ppm).noise
+
+    def support(xs, ys):
+        nonlocal noise
+        yy = w - ys if mirror else ys
+        s, noise = _support(gray, H, size, blank, xs, yy, face, ppm, noise)
+        return s
+
+    def score(xs, ys):
+        return float(support(xs, ys).sum())
+
+    def one(xs, d, c):
+        return np.minimum(w, d + slope * np.clip(np.abs(xs - c) - half, 0, None))
+
+    x_lo = np.arange(0.3, centres[0], dx)
+    x_hi = np.arange(centres[-1], blank.length - 0.3, dx)
+    start = np.array([score(x_lo, one(x_lo, d, centres[0])) for d in depths])
+    end = np.array([score(x_hi, one(x_hi, d, centres[-1])) for d in depths])
+    pair = np.zeros((nc - 1, nd, nd))
+    seg_n = []
+    for k in range(nc - 1):
+        # Every pair's edge is, at each x, one of: cut k's branch, cut k+1's branch, the top.
+        # So the support of 2 * depths + 1 branches gives every pair's score.
+        xs = np.arange(centres[k], centres[k + 1], dx)
+        seg_n.append(len(xs))
+        left = np.array([one(xs, d, centres[k]) for d in depths])  # (nd, n)
+        right = np.array([one(xs, d, centres[k + 1]) for d in depths])
+        s_left = np.array([support(xs, np.minimum(row, w - 1e-6)) for row in left])
+        s_right = np.array([support(xs, np.minimum(row, w - 1e-6)) for row in right])
+        s_top = support(xs, np.full_like(xs, w))
+        for i in range(nd):
+            for j in range(nd):
+                a, bb = left[i], right[j]
+                sel = np.where(a <= bb, s_left[i], s_right[j])
+                sel = np.where(np.minimum(a, bb) >= w, s_top, sel)
+                pair[k, i, j] = float(sel.sum())
+    allowed = np.abs(np.subtract.outer(nums, nums)) <= b.macs
+    pair = np.where(allowed[None], pair, -1e18)
+    # forward/backward max-sum for the code and per-cut min-marginals
+    fwd = np.zeros((nc, nd))
+    fwd[0] = start
+    for k in range(nc - 1):
+        fwd[k + 1] = (fwd[k][:, None] + pair[k]).max(axis=0)
+    bwd = np.zeros((nc, nd))
+    bwd[-1] = end
+    for k in range(nc - 2, -1, -1):
+        bwd[k] = (pair[k] + bwd[k + 1][None, :]).max(axis=1)
+    marg = fwd + bwd  # (nc, nd): best total with cut k at depth d
+    idx = [int(np.argmax(marg[k])) for k in range(nc)]
+    # a consistent path: back-track from the best end
+    path = [int(np.argmax(fwd[-1] + end))]
+    for k in range(nc - 2, -1, -1):
+        path.append(int(np.argmax(fwd[k] + pair[k][:, path[-1]])))
+    path.reverse()
+    idx = path
+    code = [nums[i] for i in idx]
+    x = np.round(np.arange(0, blank.length + 1e-9, 0.02), 6)
+    y = cut_profile(x, w, b, depths[idx])
+    if mirror:
+        y = w - y
+    margins = []
+    for k in range(nc):
+        alt = np.delete(marg[k], idx[k])
+        n_k = (seg_n[k - 1] if k > 0 else len(x_lo)) + (seg_n[k] if k < nc - 1 else len(x_hi))
+        margins.append(float((marg[k, idx[k]] - alt.max()) / max(n_k, 1)) if len(alt) else 0.0)
+    best_support = float(marg[0, idx[0]] / (len(x_lo) + sum(seg_n) + len(x_hi)))
+    conf = float(np.clip(min(margins) / MARGIN_FULL, 0, 1) * np.clip(best_support / (0.5 * SUPPORT_CAP), 0, 1))
+    info = {"code": code, "support": round(best_support, 3), "cut_margin": [round(m, 3) for m in margins],
+            "confidence": round(conf, 3)}
+    return code, np.column_stack([x, y]), info
