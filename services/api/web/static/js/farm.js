@@ -164,6 +164,13 @@ export async function render(main) {
       h("span", { class: "pill" }, h("b", {}, count(ps, (p) => p.state === "offline" || p.state === "error")), " offline/error"),
       h("span", { class: "pill pill-accent" }, h("b", {}, count(js, (j) => j.status === "ready")), " awaiting approval"),
       h("span", { class: "pill" }, h("b", {}, count(js, (j) => j.status === "queued")), " queued"),
+      (() => {
+        const day = Date.now() - 86_400_000;
+        const done = js.filter((j) => j.status === "completed" && new Date(j.updated_at).getTime() > day);
+        const hours = done.reduce((t, j) => t + (j.metrics?.actual_print_s || 0), 0) / 3600;
+        return h("span", { class: "pill", title: "Completed in the last 24 hours, and their printing time" },
+          h("b", {}, done.length), ` printed today · ${hours.toFixed(hours < 10 ? 1 : 0)} h`);
+      })(),
     );
   }
 
