@@ -68,17 +68,26 @@ def polyline_corners(x: np.ndarray, y: np.ndarray, tol: float = COLLINEAR_TOL_MM
     return keep
 
 
-def _curve(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _curve(x: np.ndarray, y: np.ndarray, keep_x: float | None = None) -> np.ndarray:
     keep = polyline_corners(x, y)
+    if keep_x is not None:
+        keep |= x == keep_x
     return np.column_stack([x[keep], y[keep]])
 
 
-def _band(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, x_start: float) -> mf.CrossSection:
-    """The (x, y) region between two curves on grid x, held constant past the tip by CUT_REACH_MM."""
+def _band(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, x_start: float,
+          keep_x: float | None = None) -> mf.CrossSection:
+    """The (x, y) region between two curves on grid x, held constant past the tip by CUT_REACH_MM.
+
+    ``keep_x`` keeps that grid vertex even on a straight run: two bands that meet there (the
+    track's groove and its through-cut beyond the division) then share the vertex exactly, where
+    a point merely near a segment would leave CSG slivers of 1e-9 mm that the STL's float32
+    coordinates collapse into non-manifold edges.
+    """
     xl = np.concatenate([[x_start], x, [x[-1] + CUT_REACH_MM]])
     lo = np.concatenate([[lower[0]], lower, [lower[-1]]])
     up = np.concatenate([[upper[0]], upper, [upper[-1]]])
-    ring = np.concatenate([_curve(xl, lo), _curve(xl, up)[::-1]])
+    ring = np.concatenate([_curve(xl, lo, keep_x), _curve(xl, up, keep_x)[::-1]])
     return mf.CrossSection([ring], mf.FillRule.Positive)
 
 
@@ -97,22 +106,51 @@ def build_key(blank: BlankSpec, curves: RefinedCurves) -> mf.Manifold:
     elif blank.cut is Cut.double_edge:
         blade = blade ^ _slab(_band(x, lo, u, -CUT_REACH_MM), -CUT_REACH_MM, t + CUT_REACH_MM)
     else:
-        blade = blade - _slab(_band(x, lo, u, -CUT_REACH_MM), blank.rib_thickness, t + CUT_REACH_MM)
+        k = None
         if blank.division is not None:
             k = int(np.flatnonzero(np.isclose(x, blank.division, rtol=0, atol=1e-9))[0])
+        groove = _band(x, lo, u, -CUT_REACH_MM, None if k is None else x[k])
+        blade = blade - _slab(groove, blank.rib_thickness, t + CUT_REACH_MM)
+        if k is not None:
             blade = blade - _slab(_band(x[k:], lo[k:], u[k:], x[k]), -CUT_REACH_MM, t + CUT_REACH_MM)
     hl, hw = blank.handle.length, blank.handle.width
     handle = mf.Manifold.cube([hl, hw, t]).translate([-hl, (w - hw) / 2, 0.0])
     return blade + handle
 
 
+def _as_stored(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh a reader of the binary STL sees: float32 vertices merged where they coincide."""
+    q = vertices.astype("<f4")
+    uniq, inverse = np.unique(q, axis=0, return_inverse=True)
+    return uniq.astype(float), inverse.reshape(-1)[faces]
+
+
+def _closed_two_manifold(faces: np.ndarray, n_vertices: int) -> bool:
+    if len(faces) == 0 or np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
+                                 | (faces[:, 0] == faces[:, 2])):
+        return False
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    keys = e.min(axis=1) * np.int64(n_vertices) + e.max(axis=1)
+    return bool(np.all(np.unique(keys, return_counts=True)[1] == 2))
+
+
 def key_mesh(blank: BlankSpec, curves: RefinedCurves) -> KeyMesh:
-    """The key's triangle mesh (float64 vertices, shared between faces: watertight as built)."""
+    """The key's triangle mesh (float64 vertices, shared between faces: watertight as built).
+
+    Checked as the STL will store it (float32): a CSG sliver that those coordinates would collapse
+    into degenerate triangles and edges shared by four faces is a bug to fix where the pieces are
+    built (see ``_band``'s ``keep_x``), not a file to hand to a slicer.
+    """
     solid = build_key(blank, curves)
     if solid.status() != mf.Error.NoError:  # pragma: no cover - manifold3d guarantees this
         raise RuntimeError(f"manifold3d failed to build the key: {solid.status()}")
     m = solid.to_mesh64()
-    return KeyMesh(np.asarray(m.vert_properties, float)[:, :3], np.asarray(m.tri_verts, np.int64))
+    v = np.asarray(m.vert_properties, float)[:, :3]
+    f = np.asarray(m.tri_verts, np.int64)
+    sv, sf = _as_stored(v, f)
+    if not _closed_two_manifold(sf, len(sv)):
+        raise RuntimeError(f"the {blank.name} key's mesh is not watertight in float32 STL coordinates")
+    return KeyMesh(v, f)
 
 
 def stl_bytes(mesh: KeyMesh) -> bytes:
@@ -214,14 +252,16 @@ def mesh_summary(mesh: KeyMesh) -> dict:
 
     Watertight as trimesh defines it (every edge shared by exactly two faces); the winding is
     consistent when no directed edge occurs twice; the volume is the divergence theorem's sum of
-    signed tetrahedra, positive for outward normals.
+    signed tetrahedra, positive for outward normals. The topology is judged on the file as written
+    (float32 vertices, merged where they coincide), the volume and bounds on the float64 solid.
     """
-    v, f = mesh.vertices, mesh.faces
-    directed = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
-    n = np.int64(len(v))
+    sv, sf = _as_stored(mesh.vertices, mesh.faces)
+    directed = sf[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    n = np.int64(len(sv))
     directed_keys = directed[:, 0] * n + directed[:, 1]
     undirected_keys = directed.min(axis=1) * n + directed.max(axis=1)
     _, counts = np.unique(undirected_keys, return_counts=True)
+    v, f = mesh.vertices, mesh.faces
     tri = v[f]
     volume = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
     return {

@@ -59,6 +59,8 @@ def test_mesh_is_watertight_with_the_analytic_volume(blanks, case):
     assert info["watertight"] and info["winding_consistent"]
     tm = mesh.trimesh()
     assert tm.is_volume  # closed, consistently wound, outward normals
+    stored = trimesh.load(trimesh.util.wrap_as_stream(stl_bytes(mesh)), file_type="stl")
+    assert stored.is_watertight and stored.is_winding_consistent  # the float32 file, as a slicer reads it
     volume = analytic_volume(blank, c.x, c.upper, c.lower)
     np.testing.assert_allclose(info["volume_mm3"], volume, rtol=1e-5)
     np.testing.assert_allclose(tm.bounds[0], [-blank.handle.length, (blank.width - blank.handle.width) / 2, 0], atol=1e-9)
