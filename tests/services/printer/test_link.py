@@ -21,10 +21,10 @@ def test_lines_in_and_loss_detected(simulated_printer):
     link = SerialLink(printer.path, 250000, on_line=got.append, on_lost=lambda r: (reasons.append(r), lost.set()))
     link.open()
     try:
-        link.write(frame(0, "M110 N0") + frame(1, "M115"))
         deadline = time.monotonic() + 5
         while not any(s.startswith("Cap:MEATPACK") for s in got) and time.monotonic() < deadline:
-            time.sleep(0.01)  # the reader thread delivers lines as they arrive
+            link.write(frame(0, "M110 N0") + frame(1, "M115"))  # M110 resets the numbering: safe to repeat
+            time.sleep(0.5)  # the reader thread delivers lines as they arrive
         assert "ok" in got and any(s.startswith("FIRMWARE_NAME:") for s in got)
         link.write(frame(2, "M105") + frame(3, "G1 X1"))  # the cable is pulled at line 3
         assert lost.wait(5)
