@@ -5,7 +5,8 @@ the embedded default ``sqla+sqlite:///DATA/broker.db`` (kombu's SQLAlchemy trans
 docs/architecture.md for why not the filesystem transport). Delivery is at-least-once:
 ``acks_late`` + ``reject_on_worker_lost`` + prefetch 1, and on Redis a visibility timeout after which
 a task whose worker died unacknowledged is delivered again. Tasks are idempotent, so that is safe.
-Results are not stored: the database is the record.
+Results are not stored: the database is the record. The time limits travel in each message, so
+the *sender's* settings (the API's) decide them.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from celery.signals import worker_process_init
 from kombu import Exchange, Queue
 
 from shared.config import Settings
+from shared.errors import UserError
 
 TASK_NAMES = {"reconstruct": "keyprint.reconstruct", "slice": "keyprint.slice"}
 
@@ -29,6 +31,9 @@ def broker_transport_options(settings: Settings) -> dict:
             "visibility_timeout": vt,
             "unacked_restore_interval": max(1, round(vt / 4)),
             "unacked_restore_throttle": 1,
+            # one key space per queue: farms (and test runs) sharing a Redis never share the
+            # unacked-message bookkeeping or its restore mutex
+            "global_keyprefix": f"{settings.celery_queue}:",
             "socket_timeout": 30,
             "socket_connect_timeout": 5,
         }
@@ -45,6 +50,12 @@ def broker_transport_options(settings: Settings) -> dict:
 
 def make_celery(settings: Settings) -> Celery:
     """A Celery app for these settings (the API uses it to send, ``keyprint worker`` to consume)."""
+    if settings.task_soft_time_limit_s >= settings.task_time_limit_s:
+        raise UserError(
+            f"task_soft_time_limit_s ({settings.task_soft_time_limit_s:g}) must be below "
+            f"task_time_limit_s ({settings.task_time_limit_s:g}): the soft limit fails the job "
+            "cleanly, the hard one kills the process"
+        )
     settings.ensure_dirs()
     app = Celery("keyprint", broker=settings.resolved_broker_url, set_as_current=False)
     queue = settings.celery_queue

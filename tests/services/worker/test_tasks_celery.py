@@ -164,12 +164,9 @@ def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settin
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("soft", "hard", "words"),
-    [(0.1, 60.0, "took longer than the 0.1 s limit"),
-     (60.0, 0.1, "killed at the hard time limit of 0.1 s")],
-)
-def test_time_limits_fail_the_job_saying_which(data_dir, workers, huge_synthetic, soft, hard, words):
+def test_the_soft_time_limit_fails_the_job_saying_so(data_dir, workers, huge_synthetic):
+    """The limits travel in each message, from the sender's settings (the API's)."""
+    soft, hard, words = 0.1, 60.0, "took longer than the 0.1 s limit"
     settings = Settings(data_dir=data_dir, task_soft_time_limit_s=soft, task_time_limit_s=hard)
     api = make_api(settings)  # SQLite and the embedded broker: the limits are the worker's
     workers(settings, extra_env={"KEYPRINT_TASK_SOFT_TIME_LIMIT_S": str(soft),
@@ -178,3 +175,38 @@ def test_time_limits_fail_the_job_saying_which(data_dir, workers, huge_synthetic
     job, _ = wait_for(api, job_id, {"failed", "slicing", "ready"}, timeout=90)
     assert job["status"] == "failed"
     assert job["error"] == f"reconstructing: {words}"
+
+
+def test_the_hard_time_limit_fails_the_job_in_the_main_process(sqlite_settings):
+    """Celery calls ``on_failure`` in the worker's main process when it kills a child at the hard
+    limit (celery/worker/request.py ``on_timeout``); the job must not stay in its stage."""
+    from billiard.exceptions import TimeLimitExceeded
+
+    from services.worker.celery_app import make_celery
+    from services.worker.jobs import get_database
+    from services.worker.tasks import reconstruct
+    from shared.jobs import create_job, get_job, new_job_id, transition
+    from shared.schemas.annotations import Annotations
+    from shared.schemas.job import JobStatus
+
+    app = make_celery(sqlite_settings)
+    app.loader.import_default_modules()
+    task = app.tasks[reconstruct.name]
+    db = get_database(sqlite_settings)
+    job_id = new_job_id()
+    with db.session() as s:
+        job = create_job(s, job_id=job_id, owner="alice", annotations=Annotations(blank="TRK-A"), photo="p.jpg")
+        transition(s, job, JobStatus.reconstructing, actor="worker")
+    task.on_failure(TimeLimitExceeded(110.0), "task-1", (job_id,), {}, None)
+    with db.session() as s:
+        job = get_job(s, job_id)
+        assert job.status == "failed"
+        assert job.error == "reconstructing: killed at the hard time limit of 110 s"
+
+
+def test_limits_that_cannot_work_are_refused(sqlite_settings):
+    from services.worker.celery_app import make_celery
+    from shared.errors import UserError
+
+    with pytest.raises(UserError, match="task_soft_time_limit_s .* must be below task_time_limit_s"):
+        make_celery(sqlite_settings.model_copy(update={"task_soft_time_limit_s": 60, "task_time_limit_s": 1}))
