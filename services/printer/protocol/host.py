@@ -181,14 +181,10 @@ class HostProtocol:
         return b"M112\n"
 
     def frame_best_effort(self, commands: Iterable[str]) -> list[bytes]:
-        """Numbered lines for a halted printer (heaters off after a fatal error): the caller
-        writes them once and expects nothing back."""
-        out = []
-        for c in commands:
-            n = self._next_line
-            self._next_line += 1
-            out.append(frame(n, c))
-        return out
+        """Lines for a printer the protocol has given up on (heaters off after a fatal error or
+        the resend limit): unnumbered, because Marlin runs a line without N whatever line number
+        it is waiting for. The caller writes them once and expects nothing back."""
+        return [c.encode() + b"\n" for c in commands]
 
     # ---- sending ---------------------------------------------------------------------------
     @property
