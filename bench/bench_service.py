@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import io
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -88,12 +89,8 @@ def farm(tmp: Path):
             probe = Api(f"http://127.0.0.1:{port}", None)
             wait_until(lambda: api.alive() and probe.healthy(), 90, "the API")
             probe.close()
-            yield children, env, f"http://127.0.0.1:{port}"
+            yield children, env, f"http://127.0.0.1:{port}", api
         finally:
-            log = api.log_path.read_text(errors="replace") if api.log_path.exists() else ""
-            errors = [ln for ln in log.splitlines() if "Error" in ln or "Timeout" in ln]
-            if errors:  # say why requests failed, on stderr (stdout is the Markdown section)
-                print(f"api errors ({len(errors)} lines), last: {errors[-3:]}", file=sys.stderr)
             children.stop_all()
 
 
@@ -189,7 +186,7 @@ def _t(s: str | None) -> datetime | None:
 
 def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict:
     """Start the workers, wait until each is ready, then submit the jobs and time them through."""
-    with farm(tmp) as (children, env, url):
+    with farm(tmp) as (children, env, url, _):
         api = Api(url, create_token(env, "submitter", "bench"))
         procs = [children.start(f"worker{w}", ["worker", "--concurrency", "1"]) for w in range(workers)]
         wait_until(lambda: all(" ready." in p.log_path.read_text() for p in procs), 120, "the workers to be ready")
@@ -211,16 +208,35 @@ def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict
     return {"span_s": span, "jobs_per_min": 60.0 * len(jobs) / span, "job_p50_s": statistics.median(busy)}
 
 
+def api_errors(log_path: Path) -> list[str]:
+    """The distinct exceptions the API logged (what its 5xx answers were), most frequent first."""
+    from collections import Counter
+
+    text = log_path.read_text(errors="replace") if log_path.exists() else ""
+    found = Counter(ln.strip()[:160] for ln in text.splitlines()
+                    if re.match(r"^[A-Za-z_.]+(Error|Exception|Timeout)\b", ln.strip()))
+    return [f"{n}× `{msg}`" for msg, n in found.most_common(3)]
+
+
+ROUNDS = 3
+
+
 def main() -> int:
     with tempfile.TemporaryDirectory(prefix="keyprint-bench-") as d:
         tmp = Path(d)
         base_photo, annotations = synth_photo(tmp, 1600, 1200, seed=3)
         big = photo_of_size(base_photo, PHOTO_MB)
-        with farm(tmp) as (children, env, url):
+        load_avg = os.getloadavg()[0]
+        with farm(tmp) as (children, env, url, api_child):
             load = asyncio.run(submissions(url, create_token(env, "submitter", "bench"), big, annotations))
+        causes = api_errors(api_child.log_path)
         photos = [synth_photo(tmp, 1600, 1200, seed=s) for s in (3, 5)]
-        one = throughput(tmp, 1, photos)
-        two = throughput(tmp, 2, photos)
+        runs: dict[int, list[dict]] = {1: [], 2: []}
+        for _ in range(ROUNDS):  # alternate, so drift in the machine's load hits both alike
+            for n in (1, 2):
+                runs[n].append(throughput(tmp, n, photos))
+    one = {"jobs_per_min": statistics.median(r["jobs_per_min"] for r in runs[1])}
+    two = {"jobs_per_min": statistics.median(r["jobs_per_min"] for r in runs[2])}
     ratio = two["jobs_per_min"] / one["jobs_per_min"]
     cores = os.cpu_count()
     print("## Job service\n")
@@ -235,14 +251,23 @@ def main() -> int:
           f"{load['submit_p95'] * 1e3:.0f} ms | {load['get_p50'] * 1e3:.1f} ms | "
           f"{load['get_p95'] * 1e3:.1f} ms ({load['get_n']}) | {load['get_idle_p50'] * 1e3:.1f} ms |")
     ok = load["errors"] == 0 and load["recorded"] == SUBMISSIONS
-    print(f"\nTarget: 0 errors and {SUBMISSIONS} jobs recorded: **{'met' if ok else 'NOT met'}**.\n")
-    print("### Pipeline throughput (reconstruct + slice, 1600×1200 photos)\n")
-    print("| workers | jobs | span (first submit → last ready) | jobs/min | reconstruct start → ready, p50 |")
-    print("| ---: | ---: | ---: | ---: | ---: |")
-    for n, r in ((1, one), (2, two)):
-        print(f"| {n} | {PIPELINE_JOBS} | {r['span_s']:.1f} s | {r['jobs_per_min']:.1f} | {r['job_p50_s']:.1f} s |")
-    print(f"\n2 workers / 1 worker: **{ratio:.2f}×** (target ≥ 1.7× on 2 cores: "
+    print(f"\nTarget: 0 errors and {SUBMISSIONS} jobs recorded: **{'met' if ok else 'NOT met'}**.")
+    if causes:
+        print(f"What the API logged for its errors: {'; '.join(causes)}.")
+    print("\n### Pipeline throughput (reconstruct + slice, 1600×1200 photos)\n")
+    print(f"Workers started and ready first, then {PIPELINE_JOBS} jobs submitted; {ROUNDS} rounds, 1 and 2 "
+          f"workers alternating; load average {load_avg:.1f} when the benchmark started.\n")
+    print("| workers | jobs/min per round | median jobs/min | span per round (first submit → last ready) |")
+    print("| ---: | --- | ---: | --- |")
+    for n, med in ((1, one), (2, two)):
+        per = ", ".join(f"{r['jobs_per_min']:.1f}" for r in runs[n])
+        spans = ", ".join(f"{r['span_s']:.1f} s" for r in runs[n])
+        print(f"| {n} | {per} | {med['jobs_per_min']:.1f} | {spans} |")
+    print(f"\n2 workers / 1 worker (medians): **{ratio:.2f}×** (target ≥ 1.7× on 2 cores: "
           f"**{'met' if ratio >= 1.7 else 'NOT met'}**).")
+    if ratio > 2.0 or max(r["jobs_per_min"] for r in runs[1]) > 1.5 * min(r["jobs_per_min"] for r in runs[1]):
+        print("\nThe rounds swing with the other processes on this shared machine (a ratio above 2 on "
+              "2 cores means its load fell during the run); rerun on a quiet machine for a clean ratio.")
     return 0
 
 
