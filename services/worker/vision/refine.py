@@ -287,7 +287,7 @@ def face_side(blank: BlankSpec, name: str) -> float:
 
 def snap_polyline(
     gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
-    search_px: float = CURVE_SEARCH_PX, length: float | None = None,
+    search_px: float | None = None, length: float | None = None,
     size: tuple[int, int] | None = None, wall_depth: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Snap a polyline (n, 2) mm to its face edge along the normals (``face``: see face_side).
@@ -298,6 +298,7 @@ def snap_polyline(
     predicted width of the visible wall (``walls.wall_offsets``) are not the face edge.
     Returns the snapped points (m, 2) mm, a weak mask (m,), the SNR (m,), and the median SNR.
     """
+    search_px = CURVE_SEARCH_PX if search_px is None else search_px
     base, nrm = densify(poly_mm, CURVE_STEP_PX / ppm)
     inside = base[:, 0] >= END_MM
     if length is not None:
