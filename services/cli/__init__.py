@@ -33,7 +33,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="keyprint", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="keyprint",
+        description="Keyprint: duplicate a mechanical key from one photograph (reconstruct, slice, print).",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
