@@ -205,7 +205,7 @@ def test_a_queued_job_is_claimed_printed_and_reported_completed(settings, db, ap
 
 
 def test_pause_resume_and_cancel_take_effect_within_a_second(settings, db, api_server, tokens, children, start_daemon):
-    _, pty = children.simulator("--time-scale", "20")
+    _, pty = children.simulator("--time-scale", "50")
     start_daemon("p1", pty)
     op = operator(api_server, tokens)
     wait_until(lambda: printer_view(op, "p1").get("state") == "operational", 20, "p1 operational")
@@ -235,7 +235,7 @@ def test_pause_resume_and_cancel_take_effect_within_a_second(settings, db, api_s
 def test_a_disconnect_mid_print_ends_it_interrupted_and_the_daemon_reconnects(settings, db, api_server, tokens, children, start_daemon, tmp_path):
     """The printer vanishes (USB unplugged); the daemon retries until it is back, at the same path."""
     link = tmp_path / "ttyPRINTER"
-    sim, pty = children.simulator("--time-scale", "20")
+    sim, pty = children.simulator("--time-scale", "50")
     link.symlink_to(pty)
     start_daemon("p1", str(link))
     op = operator(api_server, tokens)
@@ -286,7 +286,7 @@ def test_the_print_carries_on_while_the_api_is_down_and_the_result_arrives_after
 
 
 def test_a_stopped_daemon_cancels_its_print_and_reports_it_interrupted(settings, db, api_server, tokens, children, start_daemon):
-    _, pty = children.simulator("--time-scale", "20")
+    _, pty = children.simulator("--time-scale", "50")
     d = start_daemon("p1", pty)
     op = operator(api_server, tokens)
     wait_until(lambda: printer_view(op, "p1").get("state") == "operational", 20, "p1 operational")
@@ -299,7 +299,7 @@ def test_a_stopped_daemon_cancels_its_print_and_reports_it_interrupted(settings,
 
 
 def test_emergency_stop_fails_the_job_at_once(settings, db, api_server, tokens, children, start_daemon):
-    _, pty = children.simulator("--time-scale", "20")
+    _, pty = children.simulator("--time-scale", "50")
     start_daemon("p1", pty)
     op = operator(api_server, tokens)
     wait_until(lambda: printer_view(op, "p1").get("state") == "operational", 20, "p1 operational")
