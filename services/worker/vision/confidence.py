@@ -31,5 +31,20 @@ def curve_confidence(refined_fraction: float, median_snr: float) -> float:
     return round(max(KEPT_CLICK * (1.0 - refined_fraction), refined_fraction * contrast), 3)
 
 
+CURVE_FLOOR_PX = 3.0  # the worst point of a well-refined curve, px (development seeds: ~2.5 px)
+CORNER_GAIN = 2.0  # a corner's error reaches the far end of the blade about doubled
+REVIEW_TOL_MM = 0.10  # a duplicate should be within this; predicted worse → a person looks
+
+
+def predicted_max_dev_mm(px_per_mm: float, corner_sigmas_px: list[float]) -> float:
+    """Expected worst deviation of the curve (mm) from the photo's scale and the corners' errors.
+
+    Resolution bounds what any refinement can promise: at 18 px/mm even 3 px is 0.17 mm.
+    ``corner_sigmas_px``: per corner, NaN or the click's sigma where the click was kept.
+    """
+    worst = max((s for s in corner_sigmas_px if math.isfinite(s)), default=1.0)
+    return round((CURVE_FLOOR_PX + CORNER_GAIN * worst) / max(px_per_mm, 1e-6), 4)
+
+
 def overall(values: list[float]) -> float:
     return round(min(values), 3) if values else 0.0
