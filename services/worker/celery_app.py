@@ -102,7 +102,11 @@ def enqueue_pipeline(app: Celery, job_id: str) -> None:
     """Send reconstruct → slice for one job (a chain: slice is sent when reconstruct returns)."""
     from celery import chain
 
+    settings: Settings = app.keyprint_settings
+    # the limits ride in the message, so they do not depend on what the sending process imported
+    limits = {"soft_time_limit": settings.task_soft_time_limit_s,
+              "time_limit": settings.task_time_limit_s}
     chain(
-        app.signature(TASK_NAMES["reconstruct"], args=(job_id,), immutable=True),
-        app.signature(TASK_NAMES["slice"], args=(job_id,), immutable=True),
+        app.signature(TASK_NAMES["reconstruct"], args=(job_id,), options=limits, immutable=True),
+        app.signature(TASK_NAMES["slice"], args=(job_id,), options=limits, immutable=True),
     ).apply_async()
