@@ -47,9 +47,6 @@ WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical 
 JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
 GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
 END_MM = 0.3  # next to the shoulder and the tip other edges interfere: carry the offset on
-KINK_DEG = 20.0  # a click where the polyline turns more than this is a corner of the cut
-SHARPEN = False  # rebuilding corners from lines: off until it is shown to help on the benchmark
-ROUND_PX = 3.5  # blur rounds a corner over about this radius; the corner is rebuilt from lines
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -346,74 +343,6 @@ def snap_polyline(
     return pts, ~ok, s, med
 
 
-def sharpen_corners(pts: np.ndarray, weak: np.ndarray, poly_mm: np.ndarray, ppm: float) -> np.ndarray:
-    """Rebuild the cut's sharp corners, which blur rounds off, from the straight runs beside them.
-
-    At every click where the clicked polyline turns by more than ``KINK_DEG``, a line is fitted
-    to the snapped points on each side (outside the blur's rounding, inside half the distance to
-    the next click) and the snapped points near the corner are moved onto the two lines, up to
-    their intersection. ``pts`` (m, 2) mm in polyline order; returns a new array.
-    """
-    out = pts.copy()
-    if len(poly_mm) < 3:
-        return out
-    d = np.diff(poly_mm, axis=0)
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.degrees(np.abs((ang[1:] - ang[:-1] + np.pi) % (2 * np.pi) - np.pi))
-    seglen = np.hypot(d[:, 0], d[:, 1])
-    r_round = ROUND_PX / ppm
-    for v in np.nonzero(turn > KINK_DEG)[0] + 1:
-        corner = poly_mm[v]
-        reach_a = min(0.5 * seglen[v - 1], 1.0)
-        reach_b = min(0.5 * seglen[v], 1.0)
-        if min(reach_a, reach_b) < r_round + 4.0 / ppm:
-            continue
-        dist = np.hypot(*(pts - corner).T)
-        i0 = int(np.argmin(dist))
-        idx = np.arange(len(pts))
-        side_a = (idx < i0) & (dist > r_round) & (dist < reach_a) & ~weak
-        side_b = (idx > i0) & (dist > r_round) & (dist < reach_b) & ~weak
-        if side_a.sum() < 5 or side_b.sum() < 5:
-            continue
-        la, lb = _tls_line(pts[side_a]), _tls_line(pts[side_b])
-        p = np.cross(la, lb)
-        if abs(p[2]) < 1e-12:
-            continue
-        apex = p[:2] / p[2]
-        if np.hypot(*(apex - corner)) > 2 * r_round + 3.0 / ppm:
-            continue  # the lines do not meet near the click: not a clean corner
-        near = (dist <= r_round * 1.5)
-        ia = near & (idx < i0)
-        ib = near & (idx >= i0)
-        # project the rounded points onto their side's line, clipped at the apex
-        out[ia] = _project_clip(pts[ia], la, apex, pts[side_a].mean(0))
-        out[ib] = _project_clip(pts[ib], lb, apex, pts[side_b].mean(0))
-        j = i0 if np.hypot(*(pts[i0] - apex)) < r_round * 1.5 else None
-        if j is not None:
-            out[j] = apex
-    return out
-
-
-def _tls_line(p: np.ndarray) -> np.ndarray:
-    mu = p.mean(0)
-    _, _, vt = np.linalg.svd(p - mu, full_matrices=False)
-    n = vt[-1]
-    return np.array([n[0], n[1], -n @ mu])
-
-
-def _project_clip(p: np.ndarray, line: np.ndarray, apex: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """Points projected onto ``line``, none beyond ``apex`` as seen from ``inner``."""
-    n = line[:2]
-    q = p - (p @ n + line[2])[:, None] * n
-    u = apex - inner
-    L = np.hypot(*u)
-    if L < 1e-12:
-        return q
-    u = u / L
-    t = np.clip((q - inner) @ u, None, L)
-    return inner + t[:, None] * u
-
-
 def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
     """True on runs of ``mask`` shorter than ``max_len`` (in ``t`` units)."""
     out = np.zeros_like(mask)
@@ -457,7 +386,6 @@ def refine_curve(
     size = (gray.shape[1], gray.shape[0])
     pts, weak, snr, med = snap_polyline(gray, H, mm, ppm, face_side(blank, name), length=blank.length,
                                         size=size, wall_depth=depth)
-    pts = sharpen_corners(pts, weak, mm, ppm) if SHARPEN else pts
     # Snapping along normals can fold a corner back on itself (x no longer increasing); the
     # pipeline orders points by x, so a fold would become a zig-zag: drop the folded points.
     keep = np.ones(len(pts), dtype=bool)
