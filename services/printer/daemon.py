@@ -478,7 +478,7 @@ class PrinterDaemon:
                 st = self._status()
                 try:
                     self.api.report_status(self.cfg.printer, PrinterStatusReport(
-                        state=PrinterState.operational,
+                        state=PrinterState.printing,  # the print's last report; the next one says idle
                         temperatures=st.temperatures if st is not None else Temperatures(),
                         job_id=p.job_id, progress=p.final_progress,
                         firmware=self._firmware))

@@ -11,6 +11,7 @@ import pytest
 
 from shared.schemas.job import ARTIFACTS
 from tests.e2e.conftest import artifact, check_artifact
+from tests.harness import wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.postgres, pytest.mark.redis]
 
@@ -72,8 +73,8 @@ def test_a_photo_becomes_a_printed_key(farm, synthetic_key):
     moves = [ln.split(";")[0].strip() for ln in gcode.splitlines() if ln.startswith("G1 ")]
     it = iter(executed)
     assert all(any(e == mv for e in it) for mv in moves), "the printer executed every move of key.gcode, in order"
-    p = farm.wait_printer("d300-1", "operational")
-    assert p["job_id"] is None
+    wait_until(lambda: (p := bob.printer("d300-1"))["state"] == "operational" and p["job_id"] is None, 10,
+               "d300-1 idle again")
 
 
 def test_two_workers_and_three_printers_finish_ten_jobs_one_at_a_time_per_printer(farm, synthetic_key):
