@@ -47,6 +47,12 @@ def backoff_s(retries: int) -> float:
     return random.uniform(0.5, 1.0) * min(BACKOFF_CAP_S, BACKOFF_BASE_S * 2**retries)
 
 
+def _limits(task) -> tuple[float | None, float | None]:  # noqa: ANN001
+    """(hard, soft) seconds as the message carried them (the sender's settings), if it did."""
+    limits = getattr(task.request, "timelimit", None) or (None, None)
+    return limits[0], limits[1]
+
+
 def _run(task, stage: JobStatus, job_id: str, body) -> str:  # noqa: ANN001
     settings = task.app.keyprint_settings
     started = utcnow()
@@ -54,8 +60,9 @@ def _run(task, stage: JobStatus, job_id: str, body) -> str:  # noqa: ANN001
         db = get_database(settings)
         return body(db, settings, job_id).value
     except SoftTimeLimitExceeded:
+        soft = _limits(task)[1] or settings.task_soft_time_limit_s
         return fail_stage(get_database(settings), job_id, stage,
-                          f"took longer than the {settings.task_soft_time_limit_s:g} s limit",
+                          f"took longer than the {soft:g} s limit",
                           started, job_dir(settings, job_id), outcome="timeout").value
     except Exception as exc:
         if is_transient(exc):
@@ -89,9 +96,10 @@ class StageTask(Task):
     def on_failure(self, exc, task_id, args, kwargs, einfo):  # noqa: ANN001
         if isinstance(exc, TimeLimitExceeded) and args:
             settings = self.app.keyprint_settings
+            hard = exc.args[0] if exc.args else settings.task_time_limit_s
             try:
                 fail_stage(get_database(settings), args[0], self.stage,
-                           f"killed at the hard time limit of {settings.task_time_limit_s:g} s",
+                           f"killed at the hard time limit of {hard:g} s",
                            utcnow(), job_dir(settings, args[0]), outcome="timeout")
             except Exception:
                 log.exception("could not record the timeout of job %s", args[0])

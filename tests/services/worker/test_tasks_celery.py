@@ -163,20 +163,6 @@ def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settin
     assert actions.count("status:submitted->reconstructing") == 1
 
 
-@pytest.mark.slow
-def test_the_soft_time_limit_fails_the_job_saying_so(data_dir, workers, huge_synthetic):
-    """The limits travel in each message, from the sender's settings (the API's)."""
-    soft, hard, words = 0.1, 60.0, "took longer than the 0.1 s limit"
-    settings = Settings(data_dir=data_dir, task_soft_time_limit_s=soft, task_time_limit_s=hard)
-    api = make_api(settings)  # SQLite and the embedded broker: the limits are the worker's
-    workers(settings, extra_env={"KEYPRINT_TASK_SOFT_TIME_LIMIT_S": str(soft),
-                                     "KEYPRINT_TASK_TIME_LIMIT_S": str(hard)})
-    job_id = submit(api, huge_synthetic)
-    job, _ = wait_for(api, job_id, {"failed", "slicing", "ready"}, timeout=90)
-    assert job["status"] == "failed"
-    assert job["error"] == f"reconstructing: {words}"
-
-
 def test_the_hard_time_limit_fails_the_job_in_the_main_process(sqlite_settings):
     """Celery calls ``on_failure`` in the worker's main process when it kills a child at the hard
     limit (celery/worker/request.py ``on_timeout``); the job must not stay in its stage."""

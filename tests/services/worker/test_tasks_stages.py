@@ -194,3 +194,20 @@ def test_a_bug_fails_the_job_with_its_type_instead_of_retrying(sqlite_settings, 
     assert _run(task, JobStatus.reconstructing, job_id, bug) == "failed"
     assert task.retried_with is None
     assert job(sqlite_settings, job_id).error == "reconstructing: internal error: ZeroDivisionError: division by zero"
+
+
+def test_the_soft_time_limit_fails_the_job_naming_the_limit_the_message_carried(sqlite_settings, synthetic):
+    """Celery raises SoftTimeLimitExceeded inside the stage (billiard checks about once a second)."""
+    from celery.exceptions import SoftTimeLimitExceeded
+
+    from services.worker.tasks import _run
+
+    job_id = new_job(sqlite_settings, synthetic)
+
+    def slow(db, settings, job_id):  # noqa: ANN001
+        raise SoftTimeLimitExceeded()
+
+    task = StageTaskDouble(sqlite_settings, retries=0)
+    task.request.timelimit = (110.0, 30.0)
+    assert _run(task, JobStatus.reconstructing, job_id, slow) == "failed"
+    assert job(sqlite_settings, job_id).error == "reconstructing: took longer than the 30 s limit"
