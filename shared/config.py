@@ -24,6 +24,13 @@ class Settings(BaseSettings):
         default=None, description="Celery broker; default an embedded SQLite broker in the data dir"
     )
     max_upload_mb: float = Field(default=25.0, gt=0)
+    db_pool_size: int = Field(
+        default=10, ge=1, description="connections kept open per process (Postgres)"
+    )
+    db_max_overflow: int = Field(
+        default=40, ge=0,
+        description="extra connections under load; pool + overflow should cover the API's 40 threads",
+    )
     max_megapixels: float = Field(default=100.0, gt=0)
     # job service (API, workers, daemons)
     broker_visibility_timeout_s: float = Field(

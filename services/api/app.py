@@ -12,6 +12,7 @@ import logging
 import threading
 from contextlib import asynccontextmanager
 
+import sqlalchemy.exc
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -39,6 +40,15 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(UserError)
     async def user_error(_request: Request, exc: UserError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=exc.status_code)
+
+    @app.exception_handler(sqlalchemy.exc.TimeoutError)
+    async def pool_exhausted(_request: Request, _exc: Exception) -> JSONResponse:
+        """Every database connection stayed busy for the pool timeout: overload, not a bug."""
+        return JSONResponse(
+            {"detail": "the server is overloaded (no database connection free); retry shortly"},
+            status_code=503,
+            headers={"Retry-After": "5"},
+        )
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -6,7 +6,7 @@ the ownership rule (submitters see only their own jobs) is one dependency, ``Rea
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Annotated
@@ -45,13 +45,19 @@ def get_database(request: Request) -> Database:
     return request.app.state.db
 
 
-def get_session(db: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
-    """A session per request; routes that write call ``session.commit()`` before answering."""
+async def get_session(db: Annotated[Database, Depends(get_database)]) -> AsyncIterator[Session]:
+    """A session per request; routes that write call ``session.commit()`` before answering.
+
+    An async generator on purpose: FastAPI runs a sync generator's cleanup through a one-thread
+    limiter, so under load (200 concurrent uploads) finished requests could not give their
+    connections back while new ones held every pool slot waiting for one. Closing here, on the
+    event loop, returns the connection as soon as the route is done (a session without a
+    connection costs nothing to create, so the loop is not blocked on I/O to open one).
+    """
     session = db.sessions()
     try:
         yield session
     finally:
-        session.rollback()
         session.close()
 
 

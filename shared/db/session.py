@@ -16,8 +16,12 @@ from shared.config import Settings
 from shared.errors import UserError
 
 
-def make_engine(url: str) -> Engine:
-    """An engine for any SQLAlchemy URL; SQLite gets WAL and a busy timeout for many processes."""
+def make_engine(url: str, *, pool_size: int = 10, max_overflow: int = 40) -> Engine:
+    """An engine for any SQLAlchemy URL; SQLite gets WAL and a busy timeout for many processes.
+
+    The pool must cover every thread that may hold a connection at once (FastAPI runs sync routes
+    on 40 threads): a smaller pool makes requests queue for connections behind each other.
+    """
     try:
         parsed = make_url(url)
     except ArgumentError:
@@ -27,7 +31,12 @@ def make_engine(url: str) -> Engine:
     if parsed.drivername.startswith("sqlite"):
         if parsed.database and parsed.database != ":memory:":
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(parsed, connect_args={"timeout": 30, "check_same_thread": False})
+        engine = create_engine(
+            parsed,
+            connect_args={"timeout": 30, "check_same_thread": False},
+            pool_size=pool_size,
+            max_overflow=max_overflow,
+        )
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn, _record):  # noqa: ANN001
@@ -38,7 +47,7 @@ def make_engine(url: str) -> Engine:
             cur.close()
 
         return engine
-    return create_engine(parsed, pool_pre_ping=True)
+    return create_engine(parsed, pool_pre_ping=True, pool_size=pool_size, max_overflow=max_overflow)
 
 
 @dataclass
@@ -69,7 +78,11 @@ def open_database(settings: Settings, *, seed: bool = True) -> Database:
     from shared.db.migrate import upgrade
 
     settings.ensure_dirs()
-    engine = make_engine(settings.resolved_database_url)
+    engine = make_engine(
+        settings.resolved_database_url,
+        pool_size=settings.db_pool_size,
+        max_overflow=settings.db_max_overflow,
+    )
     upgrade(engine)
     db = Database(engine, sessionmaker(engine, expire_on_commit=False))
     if seed:

@@ -22,6 +22,7 @@ from services.api.deps import (
 from services.api.uploads import MB, check_annotations, check_photo, read_upload_sync
 from shared.auth import Role
 from shared.db.models import Job, utcnow
+from shared.files import atomic_write_bytes
 from shared.jobs import apply_action, audit_records, create_job, job_public, list_jobs, new_job_id
 from shared.printer_registry import get_printer, print_result
 from shared.schemas.job import (
@@ -77,23 +78,25 @@ def submit_job(
 ) -> JobPublic:
     data = read_upload_sync(photo, int(settings.max_upload_mb * MB), "photo")
     checked = check_photo(data, settings.max_megapixels)
-    parsed, _blank = check_annotations(session, annotations, checked)
     job_id = new_job_id()
     job_dir = settings.data_dir / "jobs" / job_id
     name = f"photo.{checked.suffix}"
+    # The slow parts (decoding above, writing and syncing the file here) come before the first
+    # query, so a database connection is held only for the few statements below: under a burst
+    # of uploads the pool serves every request instead of timing out behind the disk.
     try:
-        from shared.files import atomic_write_bytes
-
         atomic_write_bytes(job_dir / name, checked.data)
+        parsed, _blank = check_annotations(session, annotations, checked)
         job = create_job(session, job_id=job_id, owner=who.name, annotations=parsed, photo=name)
+        public = job_public(job)
         session.commit()
     except BaseException:
         session.rollback()
         shutil.rmtree(job_dir, ignore_errors=True)
         raise
+    session.close()  # the connection goes back to the pool before the broker round trip
     enqueue(request, job_id)
-    session.refresh(job)
-    return job_public(job)
+    return public
 
 
 @router.get("", response_model=JobList, summary="List jobs, newest first (submitters: their own)")
