@@ -43,8 +43,11 @@ def broker_transport_options(settings: Settings) -> dict:
     if url.startswith("filesystem"):
         folder = settings.data_dir / "broker"
         (folder / "processed").mkdir(parents=True, exist_ok=True)
+        (folder / "control").mkdir(parents=True, exist_ok=True)
+        # control_folder (fanout exchanges) defaults to ./control in the working directory
         return {"data_folder_in": str(folder), "data_folder_out": str(folder),
-                "processed_folder": str(folder / "processed"), "store_processed": False}
+                "processed_folder": str(folder / "processed"), "store_processed": False,
+                "control_folder": str(folder / "control")}
     return {}
 
 
