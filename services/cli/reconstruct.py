@@ -27,9 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="use this blank JSON instead of looking the annotations' blank up in the database")
     p.add_argument("--no-refine", action="store_true",
                    help="use the clicks as they are (default: snap corners and curves to the photo's edges)")
-    p.add_argument("--auto", choices=["curves"], default=None,
+    p.add_argument("--auto", choices=["curves", "all"], default=None,
                    help="curves: find a coded blank's cut edge without clicks (the annotations need "
-                   "only the blank and the corners)")
+                   "only the blank and the corners); all: find the corners too (only the blank)")
     p.add_argument("--snap-to-code", action="store_true",
                    help="rebuild a coded blank's edge from its decoded bitting at the exact depths")
     p.set_defaults(func=cmd_reconstruct)
@@ -92,7 +92,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
         annotations, vision = improve_for_photo(
             args.photo, annotations, blank, refine=not args.no_refine,
-            snap_to_code=args.snap_to_code, auto_curves=args.auto == "curves",
+            snap_to_code=args.snap_to_code, auto_curves=args.auto in ("curves", "all"),
+            auto_corners=args.auto == "all",
             max_megapixels=settings.max_megapixels)
     try:
         report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options,

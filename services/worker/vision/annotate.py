@@ -67,6 +67,17 @@ def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) 
     return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
 
 
+def _auto_corners(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
+    """Annotations with proposed corners (``autocorners.find_corners``) and the proposal's report."""
+    from services.worker.vision.autocorners import find_corners
+
+    try:
+        found = find_corners(image, blank)
+    except ValueError as e:
+        raise UserError(f"automatic corners: {e}; click the corners O, P, R, Q") from None
+    return Annotations(blank=annotations.blank, corners=found.corners, curves=annotations.curves), found.to_dict()
+
+
 def improve_annotations(
     image: np.ndarray,
     annotations: Annotations,
@@ -75,18 +86,31 @@ def improve_annotations(
     refine: bool = True,
     snap_to_code: bool = False,
     auto_curves: bool = False,
+    auto_corners: bool = False,
 ) -> tuple[Annotations, dict]:
     """(improved annotations, report) for a decoded photo (h, w, 3) uint8.
 
     ``auto_curves``: find the cut's curves without clicks (coded blanks only, see
     ``autocurves``); the annotations then need only the blank and the corners.
+    ``auto_corners``: propose the corners too (``autocorners``; implies ``auto_curves``): the
+    annotations need only the blank. Blanks whose curves cannot be found automatically (track
+    keys, uncoded blanks) are a ``UserError``.
 
     Bad annotations raise the pipeline's own ``UserError`` (they are validated first). With
     ``snap_to_code`` a blank without bitting, or a code that breaks MACS, is a ``UserError``.
     """
     t0 = time.perf_counter()
     size = (image.shape[1], image.shape[0])
-    report: dict = {"refine": refine or auto_curves, "snap_to_code": snap_to_code, "auto_curves": auto_curves}
+    if auto_corners:
+        auto_curves = True
+        if blank.bitting is None or blank.cut is Cut.track:
+            raise UserError(f"--auto all: the curves of blank {blank.name} ({blank.cut.value}) cannot be "
+                            "found automatically yet (only edge-cut blanks with a bitting specification); "
+                            "click its corners and curves")
+    report: dict = {"refine": refine or auto_curves, "snap_to_code": snap_to_code, "auto_curves": auto_curves,
+                    "auto_corners": auto_corners}
+    if auto_corners:
+        annotations, report["auto_corners"] = _auto_corners(image, annotations, blank)
     if auto_curves:
         annotations, report["auto"] = _auto_curves(image, annotations, blank)
         refine = True
@@ -154,6 +178,8 @@ def improve_annotations(
         values += [c["confidence"] for c in code.values()]
     if auto_curves:
         values += [a["confidence"] for a in report["auto"].values()]
+    if auto_corners:
+        values += list(report["auto_corners"]["confidence"].values())
     report["confidence"] = conf.overall(values) if values else None
     sig = [c["sigma_px"] if c["sigma_px"] is not None else 1.0 for c in report["corners"].values()] if refine else [1.0]
     report["predicted_max_deviation_mm"] = conf.predicted_max_dev_mm(ref_plan.photo_px_per_mm, sig)
@@ -174,12 +200,13 @@ def merge_into_report(outdir: Path, vision: dict) -> dict:
 
 def improve_for_photo(
     photo: Path | bytes, annotations: Annotations, blank: BlankSpec, *, refine: bool = True,
-    snap_to_code: bool = False, auto_curves: bool = False, max_megapixels: float = 100,
+    snap_to_code: bool = False, auto_curves: bool = False, auto_corners: bool = False,
+    max_megapixels: float = 100,
 ) -> tuple[Annotations, dict]:
     """``improve_annotations`` on a photo file or its bytes (decoded with the pipeline's checks)."""
     image = load_photo(photo, max_megapixels)
     return improve_annotations(image, annotations, blank, refine=refine, snap_to_code=snap_to_code,
-                               auto_curves=auto_curves)
+                               auto_curves=auto_curves, auto_corners=auto_corners)
 
 
 def summary_line(vision: dict) -> str:
@@ -191,6 +218,9 @@ def summary_line(vision: dict) -> str:
         parts.append(f"refined corners (moved up to {moved:.1f} px) and {', '.join(snapped) or 'no'} curve(s)")
     for name, dec in (vision.get("bitting") or {}).items():
         parts.append(f"{name} code {dec['code_string']} (confidence {dec['confidence']:.2f})")
+    if vision.get("auto_corners"):
+        low = min(vision["auto_corners"]["confidence"].values())
+        parts.append(f"corners found without clicks (confidence {low:.2f})")
     for name, a in (vision.get("auto") or {}).items():
         parts.append(f"{name} found without clicks (confidence {a['confidence']:.2f})")
     if vision.get("snap_to_code"):

@@ -210,3 +210,9 @@ def test_earlier_outputs_survive_a_failed_run(case, cli_env):
              "--blank-file", case["blank_file"]], cli_env)
     assert r.returncode == 2
     assert {p.name: p.read_bytes() for p in case["out"].iterdir()} == before
+
+
+def test_auto_all_refuses_a_track_blank_in_one_line(case, cli_env):
+    ann = write_ann(case, {"blank": "TRK-A"})
+    r = run([case["photo"], ann, "-o", case["out"], "--blank-file", case["blank_file"], "--auto", "all"], cli_env)
+    assert_refused(r, "--auto all", "TRK-A", "cannot be found automatically", out=case["out"])
