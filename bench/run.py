@@ -50,7 +50,6 @@ def main(argv: list[str]) -> int:
         if missing:
             print(f"bench: no such benchmark: {', '.join(sorted(missing))}", file=sys.stderr)
             return 2
-    doc = DOC.read_text() if DOC.exists() else HEADER
     failed = []
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     for script in scripts:
@@ -69,9 +68,10 @@ def main(argv: list[str]) -> int:
             f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
             f"took {time.monotonic() - t0:.0f} s._"
         )
-        doc = _splice(doc, script.stem, proc.stdout + stamp)
+        # read the document again now: another benchmark may have written its section meanwhile
+        doc = DOC.read_text() if DOC.exists() else HEADER
         DOC.parent.mkdir(exist_ok=True)
-        DOC.write_text(doc)
+        DOC.write_text(_splice(doc, script.stem, proc.stdout + stamp))
         print(proc.stdout, flush=True)
     if failed:
         print(f"bench: failed: {', '.join(failed)}", file=sys.stderr)
