@@ -55,19 +55,12 @@ def lost_jobs(db: Database, settings: Settings, *, redelivering_broker: bool = F
 
 
 def resend(db: Database, celery: Celery, job_ids: list[str]) -> int:
-    from services.worker.celery_app import enqueue_pipeline
+    from services.worker.celery_app import send_job
 
     sent = 0
     for job_id in job_ids:
-        try:
-            enqueue_pipeline(celery, job_id)
-        except Exception as e:
-            log.warning("broker still unreachable (%s); job %s waits", e, job_id)
+        if not send_job(celery, db, job_id):
             break
-        with db.session() as s:
-            job = s.get(Job, job_id)
-            if job is not None:
-                job.enqueued_at = utcnow()
         sent += 1
     return sent
 

@@ -15,12 +15,12 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from services.cli.service import port_free
 from shared.config import get_settings
 from shared.errors import UserError
 
@@ -42,16 +42,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=600.0, help="give up on the job after this many s")
     p.add_argument("--exit-when-done", action="store_true", help="stop the server once the print ends")
     p.set_defaults(func=cmd_demo)
-
-
-def _port_free(host: str, port: int) -> bool:
-    with socket.socket() as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
 
 
 def read_tokens(path: Path) -> dict[str, str]:
@@ -162,7 +152,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         json.loads(annotations)
     except ValueError as e:
         raise UserError(f"{args.annotations} is not JSON: {e}") from e
-    if not _port_free(args.host, args.port):
+    if not port_free(args.host, args.port):
         raise UserError(f"port {args.port} on {args.host} is in use: is a keyprint server already running?")
 
     env = dict(os.environ)

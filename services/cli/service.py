@@ -220,7 +220,7 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def _port_free(host: str, port: int) -> bool:
+def port_free(host: str, port: int) -> bool:
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -262,7 +262,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise UserError("--sim-printers must be >= 0 and --workers >= 1")
     if args.sim_time_scale <= 0:
         raise UserError("--sim-time-scale must be positive")
-    if not _port_free(args.host, args.port):
+    if not port_free(args.host, args.port):
         raise UserError(f"{args.host}:{args.port} is already in use (pick another --port)")
     logging.basicConfig(level=logging.INFO, format="[api] %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)

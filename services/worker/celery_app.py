@@ -11,12 +11,16 @@ the *sender's* settings (the API's) decide them.
 
 from __future__ import annotations
 
+import logging
+
 from celery import Celery
 from celery.signals import worker_process_init
 from kombu import Exchange, Queue
 
 from shared.config import Settings
 from shared.errors import UserError
+
+log = logging.getLogger(__name__)
 
 TASK_NAMES = {"reconstruct": "keyprint.reconstruct", "slice": "keyprint.slice"}
 
@@ -113,3 +117,20 @@ def enqueue_pipeline(app: Celery, job_id: str) -> None:
         app.signature(TASK_NAMES["reconstruct"], args=(job_id,), options=limits, immutable=True),
         app.signature(TASK_NAMES["slice"], args=(job_id,), options=limits, immutable=True),
     ).apply_async()
+
+
+def send_job(app: Celery, db, job_id: str) -> bool:  # noqa: ANN001 - shared.db.Database
+    """Send a job's pipeline and stamp ``enqueued_at``; False (the job waits, nothing lost) when
+    the broker cannot be reached: the API's housekeeping sends it again later."""
+    from shared.db.models import Job, utcnow
+
+    try:
+        enqueue_pipeline(app, job_id)
+    except Exception as e:  # broker hiccup: the job is safe in the database
+        log.warning("could not send job %s to the broker (%s); will retry", job_id, e)
+        return False
+    with db.session() as s:
+        job = s.get(Job, job_id)
+        if job is not None:
+            job.enqueued_at = utcnow()
+    return True

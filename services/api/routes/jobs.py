@@ -21,7 +21,6 @@ from services.api.deps import (
 )
 from services.api.uploads import MB, check_annotations, check_photo, read_upload_sync
 from shared.auth import Role
-from shared.db.models import Job, utcnow
 from shared.files import atomic_write_bytes
 from shared.jobs import apply_action, audit_records, create_job, job_public, list_jobs, new_job_id
 from shared.printer_registry import get_printer, print_result
@@ -53,18 +52,9 @@ MEDIA_TYPES = {
 
 def enqueue(request: Request, job_id: str) -> None:
     """Send the job's pipeline; if the broker is down the job stays unsent and the sweeper retries."""
-    from services.worker.celery_app import enqueue_pipeline
+    from services.worker.celery_app import send_job
 
-    db = request.app.state.db
-    try:
-        enqueue_pipeline(request.app.state.celery, job_id)
-    except Exception as e:  # broker hiccup: the job is safe in the database
-        log.warning("could not send job %s to the broker (%s); will retry", job_id, e)
-        return
-    with db.session() as s:
-        job = s.get(Job, job_id)
-        if job is not None:
-            job.enqueued_at = utcnow()
+    send_job(request.app.state.celery, request.app.state.db, job_id)
 
 
 @router.post("", status_code=201, response_model=JobPublic, summary="Submit a photo and its annotations")
