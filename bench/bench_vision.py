@@ -30,6 +30,8 @@ from services.worker.synth.cases import benchmark_cases  # noqa: E402
 from services.worker.synth.metrics import corner_errors_px, max_curve_deviation  # noqa: E402
 from services.worker.synth.scene import synthesize  # noqa: E402
 from services.worker.vision.annotate import improve_annotations  # noqa: E402
+from services.worker.vision.autocorners import find_corners  # noqa: E402
+from services.worker.vision.confidence import LOW  # noqa: E402
 from shared.schemas.annotations import Annotations, parse_annotations  # noqa: E402
 from shared.schemas.blank import BlankSpec, Cut  # noqa: E402
 
@@ -50,7 +52,26 @@ def _dev(ann, blank, size, truth) -> float:
     return max_curve_deviation(cj, truth)
 
 
-def run_case(case, blank: BlankSpec) -> dict:
+def _auto_corner_case(out: dict, image, syn, blank: BlankSpec, case) -> None:
+    """Automatic corners on one photo: the worst corner's error (px) and whether it was flagged."""
+    t0 = time.perf_counter()
+    try:
+        found = find_corners(image, blank)
+    except ValueError:
+        out["ac_px"], out["ac_flagged"], out["ac_s"] = float("inf"), True, time.perf_counter() - t0
+        return
+    out["ac_s"] = time.perf_counter() - t0
+    out["ac_px"] = max(corner_errors_px({k: list(v) for k, v in found.corners.items()}, syn.truth).values())
+    out["ac_flagged"] = min(found.confidence.values()) < LOW
+    if blank.bitting is not None and blank.cut is Cut.edge and case.size == (4000, 3000):
+        t0 = time.perf_counter()
+        auto, arep = improve_annotations(image, Annotations(blank=blank.name), blank, auto_corners=True)
+        out["all_s"] = time.perf_counter() - t0
+        out["all_mm"] = _dev(auto, blank, case.size, syn.truth)
+        out["all_review"] = arep["needs_review"]
+
+
+def run_case(case, blank: BlankSpec, auto_corners: bool = False) -> dict:
     syn = synthesize(blank, case.seed, case.size, tilt_deg=case.tilt_deg, click_sigma=case.click_sigma)
     t0 = time.perf_counter()
     image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
@@ -80,6 +101,8 @@ def run_case(case, blank: BlankSpec) -> dict:
         out["auto_s"] = time.perf_counter() - t0
         out["auto_mm"] = _dev(auto, blank, case.size, syn.truth)
         out["auto_review"] = arep["needs_review"]
+    if auto_corners:
+        _auto_corner_case(out, image, syn, blank, case)
     return out
 
 
@@ -112,7 +135,7 @@ def main() -> int:
     results = {"dev": [], "new": []}
     for key, cases in (("dev", dev), ("new", new)):
         for case in cases:
-            r = run_case(case, blanks[case.blank])
+            r = run_case(case, blanks[case.blank], auto_corners=key == "new")
             results[key].append(r)
             print(f"{key} {case.name}: raw {r['raw_mm']:.3f} refined {r['refined_mm']:.3f} mm, "
                   f"corners {r['corner_raw_px']:.2f} -> {r['corner_ref_px']:.2f} px, {r['vision_s']:.2f} s",
@@ -158,8 +181,25 @@ def main() -> int:
         f"| ... automatic curves outside the bounds flagged for review | {auto_flag} of {len(autos) - auto_in} | all | {'pass' if auto_flag == len(autos) - auto_in else '**FAIL**'} |",
         f"| ... automatic curves, median time per photo (both sizes) | {statistics.median(r['auto_s'] for r in autos) if autos else float('nan'):.2f} s | - | - |",
         "| automatic curves for track keys and uncoded blanks | not implemented | - | **FAIL** |",
-        "| automatic corners (`--auto all`) | not implemented | within 3 px on >= 90% | **FAIL** |",
-        "| `--auto all` per 12 MP photo | not implemented | <= 2 s | **FAIL** |",
+    ]
+    acs = [r for r in every if "ac_px" in r]
+    ac_in = sum(r["ac_px"] <= 3.0 for r in acs)
+    ac_out_flag = sum(r["ac_flagged"] for r in acs if r["ac_px"] > 3.0)
+    ac_in_flag = sum(r["ac_flagged"] for r in acs if r["ac_px"] <= 3.0)
+    ac_big = [r["ac_s"] for r in acs if r["case"].size == (4000, 3000)]
+    alls = [r for r in acs if "all_s" in r]
+    lines += [
+        f"| automatic corners (hold-out seeds, both sizes) within 3 px of the truth | {ac_in} of {len(acs)} "
+        f"(median worst-corner error {statistics.median(r['ac_px'] for r in acs):.1f} px) | >= 90% | "
+        f"{'pass' if acs and ac_in >= 0.9 * len(acs) else '**FAIL**'} |",
+        f"| ... automatic corners outside 3 px flagged for review | {ac_out_flag} of {len(acs) - ac_in} | all | "
+        f"{'pass' if ac_out_flag == len(acs) - ac_in else '**FAIL**'} |",
+        f"| ... automatic corners within 3 px flagged anyway | {ac_in_flag} of {ac_in} | few | - |",
+        f"| ... automatic corners, median time per 12 MP photo | {statistics.median(ac_big):.2f} s | - | - |" if ac_big else "",
+        f"| `--auto all` (corners + curves + refinement + decode) per 12 MP photo, coded edge cuts, median | "
+        f"{statistics.median(r['all_s'] for r in alls):.2f} s ({len(alls)} photos; curve within bounds "
+        f"{sum(r['all_mm'] <= BOUND_MM[r['case'].size] for r in alls)}, flagged {sum(r['all_review'] for r in alls)}) | <= 2 s | "
+        f"{'pass' if statistics.median(r['all_s'] for r in alls) <= 2.0 else '**FAIL**'} |" if alls else "",
     ]
     print("\n".join(lines))
     return 0
