@@ -105,10 +105,14 @@ def outline_model(blank: BlankSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     xs = np.linspace(-0.75 * hl, -0.25 * hl, 8)
     for sgn in (-1.0, 1.0):
         p = np.array([[x, cy + sgn * hy * k] for x in xs for k in band])
-        pts.append(p); nrm.append(np.tile([0.0, 1.0], (len(p), 1))); wts.append(np.full(len(p), 0.7 / 8))
+        pts.append(p)
+        nrm.append(np.tile([0.0, 1.0], (len(p), 1)))
+        wts.append(np.full(len(p), 0.7 / 8))
     ys = np.linspace(cy - 0.35 * hw, cy + 0.35 * hw, 8)
     p = np.array([[-hl * k, y] for y in ys for k in band])
-    pts.append(p); nrm.append(np.tile([1.0, 0.0], (len(p), 1))); wts.append(np.full(len(p), 0.7 / 8))
+    pts.append(p)
+    nrm.append(np.tile([1.0, 0.0], (len(p), 1)))
+    wts.append(np.full(len(p), 0.7 / 8))
     for p0, p1, nv, wt, n in segs:
         t = (np.arange(n) + 0.5) / n
         pts.append(np.repeat(p0 + t[:, None] * (p1 - p0), BAND_STEPS, axis=0))
@@ -243,7 +247,6 @@ def _hypotheses(lines, blank: BlankSpec) -> np.ndarray:
     out, owner = [], []
     for li, (a, b) in enumerate(lines):
         ell = float(np.hypot(*(b - a)))
-        u = (b - a) / ell
         for ends in ((a, b), (b, a)):  # which end is the shoulder
             s0, s1 = ends
             x = (s1 - s0) / ell
