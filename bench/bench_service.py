@@ -4,8 +4,8 @@
    errors, jobs recorded, submission latency; meanwhile pollers time ``GET /api/jobs/{id}``
    (median and p95).
 2. Pipeline throughput (reconstruct + slice of 1600×1200 synthetic photos) with 1 and 2 worker
-   processes: the workers are started and ready first, then 16 jobs are submitted; jobs per
-   minute from the first submission to the last job ``ready`` (the jobs' own timestamps).
+   processes: 24 jobs are queued first, then the workers start; jobs per minute from the first
+   stage a worker started to the last job ``ready`` (the jobs' own timestamps).
    Target: 2 workers ≥ 1.7× one, on 2 cores.
 
 Prints one Markdown section (``## Job service``). Needs Postgres at 127.0.0.1:5432 and Redis at
@@ -39,7 +39,7 @@ PG = "postgresql://postgres@127.0.0.1:5432/postgres"
 REDIS = "redis://127.0.0.1:6379"
 SUBMISSIONS = 200
 POLLERS = 4
-PIPELINE_JOBS = 16
+PIPELINE_JOBS = 24
 PHOTO_MB = 2.0
 
 
@@ -185,12 +185,16 @@ def _t(s: str | None) -> datetime | None:
 
 
 def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict:
-    """Start the workers, wait until each is ready, then submit the jobs and time them through."""
+    """Queue the jobs first, then start the workers and time the jobs through them.
+
+    The span runs from the first stage any worker started to the last job ready, so neither the
+    submissions (which would pace a fast farm) nor the workers' start-up is counted.
+    """
     with farm(tmp) as (children, env, url, _):
         api = Api(url, create_token(env, "submitter", "bench"))
-        procs = [children.start(f"worker{w}", ["worker", "--concurrency", "1"]) for w in range(workers)]
-        wait_until(lambda: all(" ready." in p.log_path.read_text() for p in procs), 120, "the workers to be ready")
         ids = [api.submit(*photos[i % len(photos)])["id"] for i in range(PIPELINE_JOBS)]
+        for w in range(workers):
+            children.start(f"worker{w}", ["worker", "--concurrency", "1"])
         wait_until(lambda: all(api.job(j)["status"] in ("ready", "failed") for j in ids), 900,
                    f"{PIPELINE_JOBS} jobs through {workers} worker(s)", interval_s=0.5)
         jobs = [api.job(j) for j in ids]
@@ -198,7 +202,7 @@ def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict
     failed = [j for j in jobs if j["status"] != "ready"]
     if failed:
         raise RuntimeError(f"{len(failed)} jobs failed: {failed[0].get('error')}")
-    start = min(_t(j["created_at"]) for j in jobs)
+    start = min(_t(j["stages"]["reconstructing"]["started_at"]) for j in jobs)
     end = max(_t(j["stages"]["ready"]["started_at"]) for j in jobs)
     span = (end - start).total_seconds()
     busy = [
@@ -255,9 +259,9 @@ def main() -> int:
     if causes:
         print(f"What the API logged for its errors: {'; '.join(causes)}.")
     print("\n### Pipeline throughput (reconstruct + slice, 1600×1200 photos)\n")
-    print(f"Workers started and ready first, then {PIPELINE_JOBS} jobs submitted; {ROUNDS} rounds, 1 and 2 "
+    print(f"{PIPELINE_JOBS} jobs queued first, then the workers started; {ROUNDS} rounds, 1 and 2 "
           f"workers alternating; load average {load_avg:.1f} when the benchmark started.\n")
-    print("| workers | jobs/min per round | median jobs/min | span per round (first submit → last ready) |")
+    print("| workers | jobs/min per round | median jobs/min | span per round (first stage started → last ready) |")
     print("| ---: | --- | ---: | --- |")
     for n, med in ((1, one), (2, two)):
         per = ", ".join(f"{r['jobs_per_min']:.1f}" for r in runs[n])
