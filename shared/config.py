@@ -24,6 +24,11 @@ class Settings(BaseSettings):
         default=None, description="Celery broker; default an embedded SQLite broker in the data dir"
     )
     max_upload_mb: float = Field(default=25.0, gt=0)
+    worker_threads: int = Field(
+        default=1, ge=1, le=64,
+        description="threads one Celery worker process uses for a job (OpenCV and the pipeline's "
+        "overlapping stages); 1 lets worker processes scale with the cores instead of contending",
+    )
     db_pool_size: int = Field(
         default=10, ge=1, description="connections kept open per process (Postgres)"
     )

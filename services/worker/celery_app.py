@@ -95,9 +95,13 @@ def make_celery(settings: Settings) -> Celery:
     app.keyprint_settings = settings  # the worker's tasks read it (see services.worker.jobs)
 
     def open_database_in_child(**_kwargs) -> None:
-        """Connect each pool process before its first task, so a stage's time is the stage's."""
+        """Connect each pool process before its first task, so a stage's time is the stage's;
+        and keep OpenCV to ``worker_threads`` so processes, not threads, share out the cores."""
+        import cv2
+
         from services.worker.jobs import get_database
 
+        cv2.setNumThreads(settings.worker_threads)
         get_database(settings)
 
     worker_process_init.connect(open_database_in_child, weak=False)

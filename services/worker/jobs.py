@@ -156,7 +156,7 @@ def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
             blank = get_blank(s, job.blank)
         report = reconstruct_to_dir(
             directory / job.photo, annotations, blank, directory,
-            ReconstructOptions(max_megapixels=settings.max_megapixels),
+            ReconstructOptions(max_megapixels=settings.max_megapixels, threads=settings.worker_threads),
         )
     except UserError as e:
         return fail_stage(db, job_id, JobStatus.reconstructing, str(e), started, directory)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -35,9 +35,28 @@ MAX_CLOUD_POINTS = 30_000_000  # ~360 MB of float32: beyond it the options ask f
 OUTPUT_FILES = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
 
 
+class _InlineExecutor:
+    """``submit`` runs the task at once: the pixel and solid stages in sequence, on one thread."""
+
+    def submit(self, fn, *args) -> Future:  # noqa: ANN001
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except BaseException as e:  # noqa: BLE001 - handed to the caller through the future
+            done.set_exception(e)
+        return done
+
+    def __enter__(self) -> _InlineExecutor:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        return None
+
+
 @dataclass(frozen=True)
 class ReconstructOptions:
-    """Knobs of a run (mm, px). The defaults are what the CLI and the job service use."""
+    """Knobs of a run (mm, px). The defaults are the CLI's; Celery workers run with
+    ``threads=Settings.worker_threads`` (1), so that worker processes, not threads, use the cores."""
 
     px_per_mm: float | None = None  # rectified.png resolution; None: the photo's own, capped
     step_mm: float = curves_mod.DEFAULT_STEP_MM  # the paper's s
@@ -48,12 +67,13 @@ class ReconstructOptions:
     max_megapixels: float = 100.0  # photo size limit, checked from the header
     overlay_max_side: int = overlay_mod.DEFAULT_MAX_SIDE  # px
     png_compression: int = 1  # zlib level 0-9: 1 is ~5x faster than the default 3 on photos
+    threads: int = 2  # 1: the stages run in sequence (a worker process that must keep to one core)
 
     def __post_init__(self) -> None:
         bounds = {
             "step_mm": (0.001, 1.0), "point_spacing_mm": (0.005, 5.0), "handle_pitch_mm": (0.01, 50.0),
             "margin_mm": (0.0, 50.0), "outside_tolerance_mm": (0.0, 10.0), "max_megapixels": (0.01, 1e4),
-            "overlay_max_side": (16, 100_000), "png_compression": (0, 9),
+            "overlay_max_side": (16, 100_000), "png_compression": (0, 9), "threads": (1, 64),
         }
         for f in fields(self):
             v = getattr(self, f.name)
@@ -298,7 +318,9 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
             overlay_bytes = overlay.result()
         return {"rectified.png": rect_png, "overlay.png": overlay_bytes}
 
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="keyprint-pixels") as pool:
+    executor = (ThreadPoolExecutor(max_workers=2, thread_name_prefix="keyprint-pixels")
+                if opt.threads > 1 else _InlineExecutor())
+    with executor as pool:
         pixels = pool.submit(pixel_work, pool)
         try:
             points, key, info_mesh, volume, more = build_solid(p, blank, opt, timings)

@@ -189,3 +189,24 @@ def test_a_callers_block_is_written_with_the_report(tmp_path, blanks):
     report = reconstruct_to_dir(jpeg(d.image), d.annotations, blank, tmp_path, report_extra={"vision": {"refine": True}})
     assert report["vision"] == {"refine": True}
     assert json.loads((tmp_path / "report.json").read_text())["vision"] == {"refine": True}
+
+
+def test_one_thread_writes_the_same_files_as_two(tmp_path, blanks):
+    """A Celery worker runs the stages in sequence (threads=1); the outputs must not change."""
+    blank = blanks["TRK-B"]
+    photo = jpeg(draw_photo(blank).image)
+    annotations = draw_photo(blank).annotations
+    reconstruct_to_dir(photo, annotations, blank, tmp_path / "two", ReconstructOptions(threads=2))
+    reconstruct_to_dir(photo, annotations, blank, tmp_path / "one", ReconstructOptions(threads=1))
+    for name in OUTPUT_FILES:
+        if name != "report.json":  # timings differ
+            assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+
+
+def test_one_thread_still_leaves_nothing_on_a_pixel_failure(tmp_path, blanks, monkeypatch):
+    blank = blanks["KW1"]
+    d = draw_photo(blank)
+    monkeypatch.setattr(pipeline, "_png", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("encoder crashed")))
+    with pytest.raises(RuntimeError, match="encoder crashed"):
+        reconstruct_to_dir(jpeg(d.image), d.annotations, blank, tmp_path / "out", ReconstructOptions(threads=1))
+    assert existing(tmp_path / "out") == []
