@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import time
+from datetime import datetime
 from pathlib import Path
 
 from services.cli.service import port_free
@@ -210,6 +211,7 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
     tty = sys.stdout.isatty()
     last = ""
     approved = False
+    shown: set[str] = set()
     while True:
         if not server.alive():
             raise UserError(f"keyprint serve exited during the demo:\n{server.log_tail()}")
@@ -218,6 +220,10 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
         if job.get("printer"):
             pr = http.get(f"/api/printers/{job['printer']}", headers=op_h)
             printer = pr.json() if pr.status_code == 200 else None
+        for name, took in _finished_stages(job, shown):
+            _newline(tty, last)
+            print(f"[{time.monotonic() - t0:6.1f}s] {name:<14} done in {took:.1f} s", flush=True)
+            last = ""
         if job["status"] == "ready" and not approved:
             _newline(tty, last)
             m = job.get("metrics") or {}
@@ -265,6 +271,24 @@ def _detail(r) -> str:
         return str(r.json().get("detail"))
     except ValueError:
         return r.text[:200]
+
+
+def _finished_stages(job: dict, shown: set[str]) -> list[tuple[str, float]]:
+    """Stages the job has finished since the last poll, in order, with how long each took.
+
+    Read from the job's own stage times, so a stage shorter than the polling interval (a small
+    photo on a fast worker) is still reported.
+    """
+    done = []
+    for name, t in (job.get("stages") or {}).items():
+        if name in shown or not (t.get("started_at") and t.get("finished_at")):
+            continue
+        start = datetime.fromisoformat(t["started_at"].replace("Z", "+00:00"))
+        end = datetime.fromisoformat(t["finished_at"].replace("Z", "+00:00"))
+        done.append((start, name, (end - start).total_seconds()))
+    done.sort()
+    shown.update(name for _, name, _ in done)
+    return [(name, took) for _, name, took in done]
 
 
 def _stage(line: str) -> str:
