@@ -33,9 +33,15 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.harness import Api, Children, create_token, free_port, wait_until  # noqa: E402
+from tests.harness import (  # noqa: E402
+    Api,
+    Children,
+    create_token,
+    free_port,
+    fresh_postgres_database,
+    wait_until,
+)
 
-PG = "postgresql://postgres@127.0.0.1:5432/postgres"
 REDIS = "redis://127.0.0.1:6379"
 SUBMISSIONS = 200
 POLLERS = 4
@@ -43,18 +49,8 @@ PIPELINE_JOBS = 24
 PHOTO_MB = 2.0
 
 
-@contextmanager
 def fresh_database():
-    import psycopg
-
-    name = f"keyprint_bench_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(PG, autocommit=True) as c:
-        c.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}"
-    finally:
-        with psycopg.connect(PG, autocommit=True) as c:
-            c.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    return fresh_postgres_database(prefix="keyprint_bench")
 
 
 @contextmanager

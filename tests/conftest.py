@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import os
 import socket
-import uuid
 from pathlib import Path
 
 import pytest
 
 from shared.config import Settings
+from tests.harness import fresh_postgres_database
 
 PG_HOST = os.environ.get("KEYPRINT_TEST_PG_HOST", "127.0.0.1")
 PG_PORT = int(os.environ.get("KEYPRINT_TEST_PG_PORT", "5432"))
@@ -50,17 +50,8 @@ def sqlite_settings(data_dir: Path) -> Settings:
 def pg_url() -> str:
     """A fresh, empty Postgres database for this test, dropped afterwards."""
     require_service("Postgres", PG_HOST, PG_PORT)
-    import psycopg
-
-    name = f"keyprint_test_{uuid.uuid4().hex[:12]}"
-    admin = f"postgresql://postgres@{PG_HOST}:{PG_PORT}/postgres"
-    with psycopg.connect(admin, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg://postgres@{PG_HOST}:{PG_PORT}/{name}"
-    finally:
-        with psycopg.connect(admin, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with fresh_postgres_database(PG_HOST, PG_PORT) as url:
+        yield url
 
 
 @pytest.fixture

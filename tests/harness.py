@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TypeVar
 
@@ -232,3 +233,21 @@ class Api:
         except AssertionError as e:
             last = seen.get("job", {})
             raise AssertionError(f"{e}; last seen {last.get('status')} ({last.get('error')})") from None
+
+
+@contextmanager
+def fresh_postgres_database(host: str = "127.0.0.1", port: int = 5432, prefix: str = "keyprint_test"):
+    """A new, empty Postgres database (its SQLAlchemy URL), dropped afterwards."""
+    import uuid
+
+    import psycopg
+
+    name = f"{prefix}_{uuid.uuid4().hex[:12]}"
+    admin = f"postgresql://postgres@{host}:{port}/postgres"
+    with psycopg.connect(admin, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg://postgres@{host}:{port}/{name}"
+    finally:
+        with psycopg.connect(admin, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')

@@ -6,13 +6,12 @@ import argparse
 import json
 from pathlib import Path
 
-from pydantic import ValidationError
-
+from services.cli.inputs import read_json_file
 from shared.blanks import add_blank, get_blank, list_blanks, remove_blank
 from shared.config import get_settings
 from shared.db import open_database
 from shared.errors import UserError
-from shared.schemas.blank import BlankSpec
+from shared.schemas.blank import BlankSpec, blank_from_data
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,22 +57,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 def load_blank_file(path: Path) -> tuple[BlankSpec, Path | None]:
     """The blank JSON and its reference image's path (relative paths are beside the JSON file)."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise UserError(f"{path}: {e.strerror}") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not UTF-8 text") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path}: malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
-    try:
-        spec = BlankSpec.model_validate(data)
-    except ValidationError as e:
-        err = e.errors()[0]
-        where = ".".join(str(p) for p in err["loc"]) or "blank"
-        raise UserError(f"{path}: {where}: {err['msg']}") from None
+    spec = blank_from_data(read_json_file(path, "blank file"), str(path))
     image = None
     if spec.reference_image:
         image = Path(spec.reference_image)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
+from services.cli.inputs import read_json_file
 from shared.errors import UserError
 
 
@@ -35,34 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_reconstruct)
 
 
-def read_json_file(path: Path, what: str) -> object:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except IsADirectoryError:
-        raise UserError(f"{what} {str(path)!r} is a directory") from None
-    except OSError as e:
-        raise UserError(f"{what} {str(path)!r}: {e.strerror or e}") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{what} {str(path)!r}: not UTF-8 text") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"{what} {str(path)!r}: malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
-
-
 def read_blank_file(path: Path):
     """A BlankSpec from a blank JSON file, every problem a UserError naming the field."""
-    from pydantic import ValidationError
+    from shared.schemas.blank import blank_from_data
 
-    from shared.schemas.blank import BlankSpec
-
-    data = read_json_file(path, "blank file")
-    try:
-        return BlankSpec.model_validate(data)
-    except ValidationError as e:
-        err = e.errors()[0]
-        where = ".".join(str(p) for p in err["loc"]) or "blank"
-        raise UserError(f"blank file {str(path)!r}: {where}: {err['msg']}") from None
+    return blank_from_data(read_json_file(path, "blank file"), f"blank file {str(path)!r}")
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:

@@ -10,7 +10,9 @@ from __future__ import annotations
 import re
 from enum import Enum
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from shared.errors import UserError
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
@@ -125,3 +127,13 @@ class BlankSpec(BaseModel):
             if max(b.depths) > self.width or min(b.depths) <= 0:
                 raise ValueError("bitting: depths must lie inside the blade's width")
         return self
+
+
+def blank_from_data(data: object, source: str) -> BlankSpec:
+    """Validate a blank's JSON data; a problem is a ``UserError`` naming ``source`` and the field."""
+    try:
+        return BlankSpec.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        raise UserError(f"{source}: {where}: {err['msg']}") from None

@@ -7,13 +7,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, File, Form, UploadFile
 from fastapi.responses import FileResponse
-from pydantic import ValidationError
 
 from services.api.deps import CurrentToken, Operator, SessionDep, SettingsDep
 from services.api.uploads import MB, read_upload_sync
 from shared.blanks import add_blank, ensure_reference_image, get_blank, list_blanks
 from shared.errors import UserError
-from shared.schemas.blank import BlankSpec
+from shared.schemas.blank import BlankSpec, blank_from_data
 
 router = APIRouter(prefix="/api/blanks", tags=["blanks"])
 
@@ -30,12 +29,7 @@ def parse_blank(text: str) -> BlankSpec:
         raise UserError(f"blank: malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
     if not isinstance(data, dict):
         raise UserError("blank: expected a JSON object")
-    try:
-        return BlankSpec.model_validate(data)
-    except ValidationError as e:
-        err = e.errors()[0]
-        where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        raise UserError(f"blank: {where}: {err['msg']}") from None
+    return blank_from_data(data, "blank")
 
 
 @router.post("", status_code=201, response_model=BlankSpec, summary="Add a blank (operator)")
