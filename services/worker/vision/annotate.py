@@ -78,6 +78,34 @@ def _auto_corners(image: np.ndarray, annotations: Annotations, blank: BlankSpec)
     return Annotations(blank=annotations.blank, corners=found.corners, curves=annotations.curves), found.to_dict()
 
 
+def auto_modes(annotations: Annotations, blank: BlankSpec) -> tuple[bool, bool]:
+    """(auto_curves, auto_corners) that some annotations ask for, or ``UserError`` if unsupported.
+
+    Annotations without curves ask for automatic curves; without corners, for automatic corners
+    (and curves). The one place that decides which blanks the automatic modes can serve: the CLI,
+    the API's upload check and the worker all ask it.
+    """
+    corners = annotations.corners.model_dump() if annotations.corners is not None else {}
+    given = [k for k, v in corners.items() if v is not None]
+    curves = annotations.curves.model_dump() if annotations.curves is not None else {}
+    has_curves = any(v for v in curves.values())
+    auto_corners = not given
+    if auto_corners and has_curves:
+        raise UserError("annotations: curves were given without the corners O, P, R, Q they are measured in")
+    auto_curves = auto_corners or not has_curves
+    if auto_curves:
+        refuse_unsupported(blank, "annotations without corners" if auto_corners else "annotations without curves")
+    return auto_curves, auto_corners
+
+
+def refuse_unsupported(blank: BlankSpec, asked: str) -> None:
+    """``UserError`` when the curves of ``blank`` cannot be found automatically."""
+    if blank.bitting is None or blank.cut is Cut.track:
+        raise UserError(f"{asked}: the curves of blank {blank.name} ({blank.cut.value}) cannot be found "
+                        "automatically yet (only edge-cut blanks with a bitting specification); "
+                        "click its corners and curves")
+
+
 def improve_annotations(
     image: np.ndarray,
     annotations: Annotations,
@@ -103,10 +131,8 @@ def improve_annotations(
     size = (image.shape[1], image.shape[0])
     if auto_corners:
         auto_curves = True
-        if blank.bitting is None or blank.cut is Cut.track:
-            raise UserError(f"--auto all: the curves of blank {blank.name} ({blank.cut.value}) cannot be "
-                            "found automatically yet (only edge-cut blanks with a bitting specification); "
-                            "click its corners and curves")
+    if auto_curves:
+        refuse_unsupported(blank, "--auto all" if auto_corners else "--auto curves")
     report: dict = {"refine": refine or auto_curves, "snap_to_code": snap_to_code, "auto_curves": auto_curves,
                     "auto_corners": auto_corners}
     if auto_corners:
