@@ -24,6 +24,7 @@ from shared.schemas.job import (
     AuditRecord,
     JobMetrics,
     JobPublic,
+    JobReview,
     JobStatus,
     PrintProgress,
     StageTimes,
@@ -43,7 +44,9 @@ def _aware(dt: datetime | None) -> datetime | None:
     return dt
 
 
-def job_public(job: Job) -> JobPublic:
+def job_public(job: Job, *, suggestion: bool = False) -> JobPublic:
+    """The job as the API shows it. ``suggestion``: include the suggested annotations (thousands
+    of refined points: only the single-job answers carry them, not lists or events)."""
     return JobPublic(
         id=job.id,
         status=JobStatus(job.status),
@@ -58,6 +61,10 @@ def job_public(job: Job) -> JobPublic:
         progress=PrintProgress.model_validate(job.progress) if job.progress else None,
         artifacts=list(job.artifacts or []),
         attempts=job.attempts or 0,
+        refine=True if job.refine is None else bool(job.refine),
+        confirmed=bool(job.confirmed),
+        review=JobReview.model_validate(job.review) if job.review else None,
+        suggested_annotations=(job.suggested or None) if suggestion else None,
     )
 
 
@@ -78,7 +85,8 @@ def publish_job(session: Session, job: Job) -> None:
 
 
 def create_job(
-    session: Session, *, job_id: str, owner: str, annotations: Annotations, photo: str
+    session: Session, *, job_id: str, owner: str, annotations: Annotations, photo: str,
+    refine: bool = True,
 ) -> Job:
     now = utcnow()
     job = Job(
@@ -94,10 +102,13 @@ def create_job(
         metrics={},
         artifacts=[],
         attempts=0,
+        refine=refine,
+        confirmed=False,
     )
     session.add(job)
     session.flush()
-    audit(session, owner, "submit", job_id=job_id, detail=f"blank {annotations.blank}")
+    audit(session, owner, "submit", job_id=job_id,
+          detail=f"blank {annotations.blank}" + ("" if refine else ", refinement off"))
     publish_job(session, job)
     return job
 
@@ -205,12 +216,41 @@ def apply_action(
         detail = f"for printer {printer}" if printer else "for any printer"
     elif action == "retry":
         changes = {"error": None, "progress": None, "metrics": {}, "artifacts": [],
-                   "printer": None, "queued_at": None, "enqueued_at": None}
+                   "printer": None, "queued_at": None, "enqueued_at": None,
+                   "review": None, "suggested": None}
     elif action == "cancel":
         changes = {"error": f"cancelled by {actor}"}
     if action == "cancel" and current in ON_PRINTER and job.printer:
         queue_command_for_job(session, job.printer, "cancel", actor=actor)
     return transition(session, job, target, actor=actor, detail=detail, changes=changes, action=action)
+
+
+def confirm_job(
+    session: Session, job_id: str, *, actor: str, annotations: Annotations | None = None
+) -> Job:
+    """A person's verdict on a job in review (``Conflict`` from any other status).
+
+    Without ``annotations``: the suggestion stands, review → slicing (audit ``confirm``). With
+    them (already validated against the blank and the photo): review → submitted with those
+    annotations, the whole pipeline again (audit ``correct``). Either way the job is
+    ``confirmed`` and never held for review again.
+    """
+    job = get_job(session, job_id)
+    current = JobStatus(job.status)
+    if annotations is None:
+        target = action_target("confirm", current)
+        review = job.review or {}
+        detail = f"suggestion confirmed (confidence {review['confidence']:.2f})" if review.get(
+            "confidence") is not None else "suggestion confirmed"
+        return transition(session, job, target, actor=actor, action="confirm", detail=detail,
+                          changes={"confirmed": True, "enqueued_at": None})
+    target = action_target("correct", current)
+    changes = {"confirmed": True, "blank": annotations.blank,
+               "annotations": annotations.model_dump(mode="json", exclude_none=True),
+               "error": None, "metrics": {}, "artifacts": [], "review": None, "suggested": None,
+               "enqueued_at": None}
+    return transition(session, job, target, actor=actor, action="correct",
+                      detail="annotations corrected by a person", changes=changes)
 
 
 def audit_records(session: Session, job_id: str) -> list[AuditRecord]:

@@ -1,10 +1,18 @@
 """The job state machine, pure: which status may follow which, and which actions fit which status.
 
     submitted -> reconstructing -> slicing -> ready -> queued -> printing <-> paused
-                                                                   -> completed | failed | cancelled | interrupted
+                      |              ^                                    -> completed | failed | cancelled | interrupted
+                      v              | confirm
+                    review ----------+
+                      | correct (new annotations)
+                      v
+                  submitted
 
-Any non-terminal job may be cancelled or fail; failed, cancelled and interrupted jobs may be retried
-(back to submitted, the whole pipeline again). Nothing here touches a database: the repository in
+``review``: reconstructed, but the photo did not confirm the annotations well enough (low
+confidence, automatic corners or curves unsure): a person confirms the suggestion (on to
+slicing) or corrects it (back to submitted, the whole pipeline again with their annotations).
+Any non-terminal job may be cancelled; any a worker owns may fail; failed, cancelled and
+interrupted jobs may be retried (back to submitted, the whole pipeline again). Nothing here touches a database: the repository in
 ``shared.jobs`` asks ``check_transition`` first and only then writes.
 """
 
@@ -17,7 +25,8 @@ S = JobStatus
 
 TRANSITIONS: dict[JobStatus, frozenset[JobStatus]] = {
     S.submitted: frozenset({S.reconstructing, S.failed, S.cancelled}),
-    S.reconstructing: frozenset({S.slicing, S.failed, S.cancelled}),
+    S.reconstructing: frozenset({S.review, S.slicing, S.failed, S.cancelled}),
+    S.review: frozenset({S.slicing, S.submitted, S.cancelled}),
     S.slicing: frozenset({S.ready, S.failed, S.cancelled}),
     S.ready: frozenset({S.queued, S.cancelled}),
     S.queued: frozenset({S.printing, S.cancelled}),
@@ -34,6 +43,8 @@ ACTIONS: dict[str, tuple[frozenset[JobStatus], JobStatus]] = {
     "approve": (frozenset({S.ready}), S.queued),
     "cancel": (frozenset(s for s in S if s not in TERMINAL), S.cancelled),
     "retry": (frozenset({S.failed, S.cancelled, S.interrupted}), S.submitted),
+    "confirm": (frozenset({S.review}), S.slicing),  # the suggestion as it is
+    "correct": (frozenset({S.review}), S.submitted),  # a person's own annotations: run again
 }
 
 # Statuses in which the job is on a printer (one at a time per printer).

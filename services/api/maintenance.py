@@ -4,7 +4,8 @@ Runs every few seconds in every API process; each step is a guarded update, so s
 doing it at once is harmless.
 
 - A printer silent for ``printer_stale_s`` goes offline; its job ends interrupted.
-- A job the broker never got (the broker was down at submit) is sent again.
+- A job the broker never got (the broker was down at submit, or when a person confirmed it after
+  review) is sent again.
 - A job whose stage started longer ago than the hard time limit (+ a margin) has lost its worker:
   Redis redelivers such a task after its visibility timeout, but the embedded SQLite broker cannot
   (kombu's SQLAlchemy transport hides a delivered message and never shows it again), so we resend
@@ -42,9 +43,8 @@ def lost_jobs(db: Database, settings: Settings, *, redelivering_broker: bool = F
     unsent_before = now - timedelta(seconds=UNSENT_GRACE_S)
     lost_before = now - timedelta(seconds=settings.task_time_limit_s + LOST_MARGIN_S)
     with db.session() as s:
-        unsent = (Job.status == JobStatus.submitted.value) & Job.enqueued_at.is_(None) & (
-            Job.updated_at < unsent_before
-        )
+        unsent = Job.status.in_([JobStatus.submitted.value, JobStatus.slicing.value]) & (
+            Job.enqueued_at.is_(None)) & (Job.updated_at < unsent_before)
         stalled = Job.status.in_([JobStatus.reconstructing.value, JobStatus.slicing.value]) & (
             Job.enqueued_at < lost_before
         )

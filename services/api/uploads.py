@@ -131,7 +131,7 @@ def check_photo(data: bytes, max_megapixels: float) -> CheckedPhoto:
     return CheckedPhoto(data=data, suffix=suffix, width=info.width, height=info.height)
 
 
-def check_annotations(session: Session, text: str, photo: CheckedPhoto | None = None) -> tuple[Annotations, BlankSpec]:
+def check_annotations(session: Session, text: str | dict, photo: CheckedPhoto | None = None) -> tuple[Annotations, BlankSpec]:
     """Parse the annotations, find the blank (404 if unknown), check what its cut needs."""
     annotations = parse_annotations(text)
     blank = get_blank(session, annotations.blank)
@@ -142,16 +142,22 @@ def check_annotations(session: Session, text: str, photo: CheckedPhoto | None = 
 def check_needs(annotations: Annotations, blank: BlankSpec, photo: CheckedPhoto | None) -> None:
     """What every reconstruction needs before a worker sees it, so a hopeless job is never queued.
 
-    The pipeline's own stricter checks (e.g. corner geometry) still fail the job with their message.
+    Annotations may leave out the curves (automatic curves) or the corners and the curves
+    (automatic corners too) when the blank allows it: the vision core's ``auto_modes`` decides,
+    and refuses a blank it cannot serve with a message naming it. The pipeline's own stricter
+    checks (e.g. corner geometry) still fail the job with their message.
     """
+    from services.worker.vision.annotate import auto_modes
+
     corners = annotations.corners
     if corners is not None:
         given = [n for n in CORNER_NAMES if getattr(corners, n) is not None]
         if 0 < len(given) < 4:
             missing = ", ".join(n for n in CORNER_NAMES if n not in given)
             raise UserError(f"annotations: corners: give all four corners or none (missing {missing})")
+    auto_curves, _auto_corners = auto_modes(annotations, blank)
     curves = annotations.curves
-    if curves is not None:  # clicked curves must be the ones the cut needs (absent = automatic)
+    if curves is not None and not auto_curves:  # clicked curves must be the ones the cut needs
         for name in blank.cut.curves:
             if not getattr(curves, name):
                 raise UserError(

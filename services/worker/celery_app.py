@@ -109,27 +109,34 @@ def make_celery(settings: Settings) -> Celery:
     return app
 
 
-def enqueue_pipeline(app: Celery, job_id: str) -> None:
-    """Send reconstruct → slice for one job (a chain: slice is sent when reconstruct returns)."""
+def enqueue_pipeline(app: Celery, job_id: str, first: str = "reconstruct") -> None:
+    """Send reconstruct → slice for one job (a chain: slice is sent when reconstruct returns).
+
+    ``first="slice"`` sends the slicing stage alone (a job a person confirmed after review).
+    """
     from celery import chain
 
     settings: Settings = app.keyprint_settings
     # the limits ride in the message, so they do not depend on what the sending process imported
     limits = {"soft_time_limit": settings.task_soft_time_limit_s,
               "time_limit": settings.task_time_limit_s}
-    chain(
-        app.signature(TASK_NAMES["reconstruct"], args=(job_id,), options=limits, immutable=True),
-        app.signature(TASK_NAMES["slice"], args=(job_id,), options=limits, immutable=True),
-    ).apply_async()
+    stages = list(TASK_NAMES)
+    if first not in stages:
+        raise ValueError(f"unknown stage {first!r}; stages: {', '.join(stages)}")
+    chain(*(
+        app.signature(TASK_NAMES[stage], args=(job_id,), options=limits, immutable=True)
+        for stage in stages[stages.index(first):]
+    )).apply_async()
 
 
-def send_job(app: Celery, db, job_id: str) -> bool:  # noqa: ANN001 - shared.db.Database
-    """Send a job's pipeline and stamp ``enqueued_at``; False (the job waits, nothing lost) when
-    the broker cannot be reached: the API's housekeeping sends it again later."""
+def send_job(app: Celery, db, job_id: str, first: str = "reconstruct") -> bool:  # noqa: ANN001 - shared.db.Database
+    """Send a job's pipeline (from stage ``first``) and stamp ``enqueued_at``; False (the job
+    waits, nothing lost) when the broker cannot be reached: the API's housekeeping sends it
+    again later."""
     from shared.db.models import Job, utcnow
 
     try:
-        enqueue_pipeline(app, job_id)
+        enqueue_pipeline(app, job_id, first)
     except Exception as e:  # broker hiccup: the job is safe in the database
         log.warning("could not send job %s to the broker (%s); will retry", job_id, e)
         return False

@@ -1,5 +1,11 @@
 """What the Celery tasks do, as plain functions: open a session, load the job, run a stage, store.
 
+The reconstruction stage first improves the annotations from the photo (issue 7,
+``services.worker.vision``): refinement of the clicks unless the job turned it off, automatic
+curves or corners when the annotations leave them out. When the photo does not confirm the
+result well enough (``vision["needs_review"]``) the job waits in ``review`` for a person, unless
+a person already confirmed or corrected it.
+
 Idempotent by construction: a stage runs only when the job is in the state that calls for it
 (``submitted``/``reconstructing`` for reconstruct, ``slicing`` for slice). A redelivered task for a
 job already past its stage, cancelled or failed does nothing; one for a job still in its stage (its
@@ -31,7 +37,8 @@ from shared.schemas.job import ARTIFACTS, JobStatus
 
 log = logging.getLogger(__name__)
 WORKER = "worker"
-RECONSTRUCT_OUTPUTS = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
+RECONSTRUCT_OUTPUTS = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json",
+                       "suggested.json")
 
 
 class Outcome(StrEnum):
@@ -107,6 +114,7 @@ def _finish(
     artifacts: list[str],
     outcome: str = "ok",
     error: str | None = None,
+    extra: dict | None = None,
 ) -> Outcome:
     with db.session() as s:
         record_stage_run(s, job_id, stage.value, outcome, started, utcnow())
@@ -116,7 +124,7 @@ def _finish(
             log.info("job %s left %s while it ran; result dropped", job_id, stage.value)
             return Outcome.skipped
         merged = {**(job.metrics or {}), **{k: v for k, v in metrics.items() if v is not None}}
-        changes = {"metrics": merged, "artifacts": artifacts, "enqueued_at": utcnow()}
+        changes = {"metrics": merged, "artifacts": artifacts, "enqueued_at": utcnow(), **(extra or {})}
         if error is not None:
             changes["error"] = error
         try:
@@ -136,38 +144,92 @@ def fail_stage(db: Database, job_id: str, stage: JobStatus, message: str, starte
                    artifacts=_present(directory), outcome=outcome, error=f"{stage.value}: {message}")
 
 
-def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
-    """submitted → reconstructing → slicing: the reconstruction pipeline into DATA/jobs/<id>/.
+def review_summary(vision: dict, auto: list[str]) -> dict:
+    """The job's ``review`` block (``JobReview``) from the vision report.
 
-    ``UserError`` (e.g. degenerate corners) fails the job with its message; anything else
-    propagates for the task to retry or report.
+    A corner's or curve's confidence is the lowest of what measured it: the refinement's and,
+    when it was found without clicks, the automatic proposal's.
     """
+    corners = {n: c["confidence"] for n, c in (vision.get("corners") or {}).items()}
+    for n, c in ((vision.get("auto_corners") or {}).get("confidence") or {}).items():
+        corners[n] = round(min(corners.get(n, 1.0), c), 3)
+    curves = {n: c["confidence"] for n, c in (vision.get("curves") or {}).items()}
+    for n, a in (vision.get("auto") or {}).items():
+        curves[n] = round(min(curves.get(n, 1.0), a["confidence"]), 3)
+    codes = [d["code_string"] for d in (vision.get("bitting") or {}).values() if d.get("code_string")]
+    return {
+        "confidence": vision.get("confidence"),
+        "needs_review": bool(vision.get("needs_review")),
+        "predicted_max_deviation_mm": vision.get("predicted_max_deviation_mm"),
+        "corners": corners,
+        "curves": curves,
+        "code": " / ".join(codes) if codes else None,
+        "auto": auto,
+    }
+
+
+def _rounded(annotations, digits: int = 3) -> dict:  # noqa: ANN001 - Annotations
+    """The annotations' JSON with coordinates to a thousandth of a pixel (no float noise)."""
+    data = annotations.model_dump(mode="json", exclude_none=True)
+    for name, p in (data.get("corners") or {}).items():
+        data["corners"][name] = [round(v, digits) for v in p]
+    for name, pts in (data.get("curves") or {}).items():
+        data["curves"][name] = [[round(v, digits) for v in p] for p in pts]
+    return data
+
+
+def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
+    """submitted → reconstructing → review | slicing, into DATA/jobs/<id>/.
+
+    The annotations are improved from the photo first (``improve_annotations``: refinement
+    unless the job has ``refine`` off, automatic curves/corners where the annotations leave them
+    out), then reconstructed; ``suggested.json`` holds the improved annotations and report.json
+    the ``vision`` block. Low confidence (and no person's confirmation yet) → ``review``.
+    ``UserError`` (e.g. degenerate corners, a blank the automatic modes cannot serve) fails the
+    job with its message; anything else propagates for the task to retry or report.
+    """
+    from services.worker.reconstruct.photo import read_photo_bytes
     from services.worker.reconstruct.pipeline import ReconstructOptions, reconstruct_to_dir
+    from services.worker.vision.annotate import auto_modes, improve_for_photo
     from shared.errors import UserError
+    from shared.files import atomic_write_text
 
     job = _begin(db, job_id, JobStatus.reconstructing, JobStatus.submitted)
     if job is None:
         return Outcome.skipped
     directory = job_dir(settings, job_id)
     started = utcnow()
+    refine = True if job.refine is None else bool(job.refine)
     try:
         with db.session() as s:
             annotations = parse_annotations(job.annotations)
             blank = get_blank(s, job.blank)
+        auto_curves, auto_corners = auto_modes(annotations, blank)
+        photo = read_photo_bytes(directory / job.photo)
+        better, vision = improve_for_photo(
+            photo, annotations, blank, refine=refine, auto_curves=auto_curves,
+            auto_corners=auto_corners, max_megapixels=settings.max_megapixels)
         report = reconstruct_to_dir(
-            directory / job.photo, annotations, blank, directory,
+            photo, better, blank, directory,
             ReconstructOptions(max_megapixels=settings.max_megapixels, threads=settings.worker_threads),
+            report_extra={"vision": vision},
         )
     except UserError as e:
         return fail_stage(db, job_id, JobStatus.reconstructing, str(e), started, directory)
+    suggested = _rounded(better)
+    atomic_write_text(directory / "suggested.json", json.dumps(suggested) + "\n")
+    auto = ["corners", "curves"] if auto_corners else ["curves"] if auto_curves else []
+    review = review_summary(vision, auto)
     metrics = {
         "px_per_mm": report.get("photo_px_per_mm") or report.get("px_per_mm"),
         "volume_mm3": (report.get("mesh") or {}).get("volume_mm3"),
-        "confidence": report.get("confidence"),
+        "confidence": vision.get("confidence"),
     }
+    held = review["needs_review"] and not job.confirmed
     artifacts = [a for a in _present(directory) if a != "key.gcode"]
-    return _finish(db, job_id, JobStatus.reconstructing, JobStatus.slicing, started,
-                   metrics=metrics, artifacts=artifacts)
+    return _finish(db, job_id, JobStatus.reconstructing, JobStatus.review if held else JobStatus.slicing,
+                   started, metrics=metrics, artifacts=artifacts,
+                   extra={"review": review, "suggested": suggested})
 
 
 def slice_job(db: Database, settings: Settings, job_id: str) -> Outcome:

@@ -81,6 +81,9 @@ class Job(Base):
 
     ``stages`` maps a JobStatus value to ``{"started_at", "finished_at"}`` (ISO text);
     ``metrics`` holds JobMetrics fields; ``progress`` the last PrintProgress from the daemon.
+    ``review`` is the JobReview summary of the photo's confidence and ``suggested`` the improved
+    annotations (both from the last reconstruction); ``confirmed``: a person confirmed or
+    corrected the annotations, so the job is never held for review again.
     """
 
     __tablename__ = "jobs"
@@ -102,6 +105,10 @@ class Job(Base):
     progress: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     artifacts: Mapped[list[Any]] = mapped_column(JSON, default=list)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    refine: Mapped[bool] = mapped_column(Boolean, default=True)
+    confirmed: Mapped[bool] = mapped_column(Boolean, default=False)
+    review: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    suggested: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
 
 class StageRun(Base):

@@ -15,6 +15,7 @@ from pydantic import BaseModel, Field
 class JobStatus(str, Enum):
     submitted = "submitted"
     reconstructing = "reconstructing"
+    review = "review"  # reconstructed, but the photo did not confirm the annotations: waits for a person
     slicing = "slicing"
     ready = "ready"  # sliced; awaits an operator's approval
     queued = "queued"  # approved; waits for its printer's daemon to claim it
@@ -40,6 +41,7 @@ ARTIFACTS = (
     "overlay.png",
     "key.gcode",
     "report.json",
+    "suggested.json",
 )
 
 
@@ -99,6 +101,21 @@ class JobMetrics(BaseModel):
     confidence: float | None = None  # lowest corner/curve confidence, when automatic
 
 
+class JobReview(BaseModel):
+    """How sure the photo made the reconstruction (issue 7): the figures a reviewer decides on.
+
+    Heuristic confidences in 0..1 (``services.worker.vision.confidence``), not probabilities.
+    """
+
+    confidence: float | None = None  # the lowest of everything below
+    needs_review: bool = False
+    predicted_max_deviation_mm: float | None = None  # what the photo's scale and corners allow
+    corners: dict[str, float] = Field(default_factory=dict)  # O, P, R, Q
+    curves: dict[str, float] = Field(default_factory=dict)  # upper, lower
+    code: str | None = None  # the decoded bitting (coded blanks), e.g. "24987"
+    auto: list[Literal["corners", "curves"]] = Field(default_factory=list)  # found without clicks
+
+
 class JobPublic(BaseModel):
     id: str
     status: JobStatus
@@ -113,6 +130,10 @@ class JobPublic(BaseModel):
     progress: PrintProgress | None = None
     artifacts: list[str] = Field(default_factory=list)
     attempts: int = 0
+    refine: bool = True  # snap the clicks to the photo's edges (off: the paper's method)
+    confirmed: bool = False  # a person confirmed or corrected the annotations: never held again
+    review: JobReview | None = None  # after reconstruction, when the photo was used
+    suggested_annotations: dict | None = None  # the improved annotations (Annotations JSON)
 
 
 class JobList(BaseModel):
@@ -174,6 +195,13 @@ class ApproveRequest(BaseModel):
     """``POST /api/jobs/{id}/approve``: optionally pin the job to one printer."""
 
     printer: str | None = Field(default=None, min_length=1, max_length=64)
+
+
+class ConfirmRequest(BaseModel):
+    """``POST /api/jobs/{id}/confirm``: no ``annotations`` = confirm the suggestion as it is;
+    ``annotations`` = a person's correction (validated like an upload), the pipeline runs again."""
+
+    annotations: dict | None = None
 
 
 class AuditRecord(BaseModel):

@@ -36,6 +36,11 @@ def test_the_happy_path_is_allowed():
         (S.cancelled, S.queued),
         (S.interrupted, S.printing),  # never resumed silently
         (S.paused, S.queued),
+        (S.submitted, S.review),  # review follows a reconstruction
+        (S.review, S.ready),  # a confirmed job is still sliced
+        (S.review, S.failed),  # nothing runs in review, so nothing can fail there
+        (S.slicing, S.review),  # only the reconstruction's result is reviewed
+        (S.ready, S.review),
     ],
 )
 def test_forbidden_moves_raise_conflict(current, target):
@@ -59,7 +64,8 @@ def test_every_live_job_can_be_cancelled(status):
 @pytest.mark.parametrize(
     ("action", "status", "target"),
     [("approve", S.ready, S.queued), ("retry", S.failed, S.submitted),
-     ("retry", S.interrupted, S.submitted), ("retry", S.cancelled, S.submitted)],
+     ("retry", S.interrupted, S.submitted), ("retry", S.cancelled, S.submitted),
+     ("confirm", S.review, S.slicing), ("correct", S.review, S.submitted)],
 )
 def test_actions_that_fit(action, status, target):
     assert action_target(action, status) == target
@@ -69,7 +75,9 @@ def test_actions_that_fit(action, status, target):
     ("action", "status", "needs"),
     [("approve", S.submitted, "needs ready"), ("approve", S.queued, "needs ready"),
      ("retry", S.printing, "needs cancelled or failed or interrupted"),
-     ("cancel", S.completed, "cannot cancel a job that is completed")],
+     ("cancel", S.completed, "cannot cancel a job that is completed"),
+     ("confirm", S.ready, "cannot confirm a job that is ready \\(needs review\\)"),
+     ("correct", S.slicing, "needs review"), ("retry", S.review, "needs cancelled")],
 )
 def test_actions_that_do_not_fit_say_what_they_need(action, status, needs):
     with pytest.raises(Conflict, match=needs):
@@ -80,3 +88,18 @@ def test_every_action_target_is_a_legal_transition_from_each_fitting_state():
     for fits, target in ACTIONS.values():
         for status in fits:
             assert can_transition(status, target), (status, target)
+
+
+def test_review_waits_for_a_person_between_reconstruction_and_slicing():
+    assert TRANSITIONS[S.reconstructing] == {S.review, S.slicing, S.failed, S.cancelled}
+    assert TRANSITIONS[S.review] == {S.slicing, S.submitted, S.cancelled}
+    check_transition(S.reconstructing, S.review)
+    check_transition(S.review, S.slicing)  # confirmed as suggested
+    check_transition(S.review, S.submitted)  # corrected: the whole pipeline again
+
+
+def test_review_is_neither_a_workers_nor_terminal():
+    from shared.jobstate import IN_PIPELINE
+
+    assert S.review not in IN_PIPELINE and S.review not in TERMINAL
+    assert action_target("cancel", S.review) == S.cancelled

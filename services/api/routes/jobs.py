@@ -1,4 +1,5 @@
-"""``/api/jobs``: submit a photo + annotations, read jobs, their artifacts and audit, approve/cancel/retry."""
+"""``/api/jobs``: submit a photo + annotations, read jobs, their artifacts and audit, approve/cancel/retry,
+confirm or correct a job in review."""
 
 from __future__ import annotations
 
@@ -22,12 +23,21 @@ from services.api.deps import (
 from services.api.uploads import MB, check_annotations, check_photo, read_upload_sync
 from shared.auth import Role
 from shared.files import atomic_write_bytes
-from shared.jobs import apply_action, audit_records, create_job, job_public, list_jobs, new_job_id
+from shared.jobs import (
+    apply_action,
+    audit_records,
+    confirm_job,
+    create_job,
+    job_public,
+    list_jobs,
+    new_job_id,
+)
 from shared.printer_registry import get_printer, print_result
 from shared.schemas.job import (
     ARTIFACTS,
     ApproveRequest,
     AuditRecord,
+    ConfirmRequest,
     JobList,
     JobPublic,
     JobStatus,
@@ -50,11 +60,12 @@ MEDIA_TYPES = {
 }
 
 
-def enqueue(request: Request, job_id: str) -> None:
-    """Send the job's pipeline; if the broker is down the job stays unsent and the sweeper retries."""
+def enqueue(request: Request, job_id: str, first: str = "reconstruct") -> None:
+    """Send the job's pipeline (from stage ``first``); if the broker is down the job stays unsent
+    and the sweeper retries."""
     from services.worker.celery_app import send_job
 
-    send_job(request.app.state.celery, request.app.state.db, job_id)
+    send_job(request.app.state.celery, request.app.state.db, job_id, first)
 
 
 @router.post("", status_code=201, response_model=JobPublic, summary="Submit a photo and its annotations")
@@ -64,7 +75,11 @@ def submit_job(
     settings: SettingsDep,
     who: Submitter,
     photo: Annotated[UploadFile, File(description="the key's photo (JPEG, PNG, TIFF, BMP, WebP)")],
-    annotations: Annotated[str, Form(description="the annotations JSON (blank, corners, curves)")],
+    annotations: Annotated[str, Form(description="the annotations JSON: the blank, and the corners and "
+                                     "curves, or only the corners (automatic curves), or only the "
+                                     "blank (automatic corners and curves) where the blank allows it")],
+    refine: Annotated[bool, Form(description="snap the clicks to the photo's edges (false: the "
+                                 "paper's method, the clicks as given)")] = True,
 ) -> JobPublic:
     data = read_upload_sync(photo, int(settings.max_upload_mb * MB), "photo")
     checked = check_photo(data, settings.max_megapixels)
@@ -77,7 +92,8 @@ def submit_job(
     try:
         atomic_write_bytes(job_dir / name, checked.data)
         parsed, _blank = check_annotations(session, annotations, checked)
-        job = create_job(session, job_id=job_id, owner=who.name, annotations=parsed, photo=name)
+        job = create_job(session, job_id=job_id, owner=who.name, annotations=parsed, photo=name,
+                         refine=refine)
         public = job_public(job)
         session.commit()
     except BaseException:
@@ -102,9 +118,10 @@ def get_jobs(
     return JobList(items=[job_public(j) for j in rows], total=total, limit=limit, offset=offset)
 
 
-@router.get("/{job_id}", response_model=JobPublic)
+@router.get("/{job_id}", response_model=JobPublic,
+            summary="One job, with its suggested annotations (lists and events leave them out)")
 def get_job(job: ReadableJob) -> JobPublic:
-    return job_public(job)
+    return job_public(job, suggestion=True)
 
 
 @router.get(
@@ -161,6 +178,42 @@ def retry(request: Request, job: ChangeableJob, session: SessionDep, who: Submit
     enqueue(request, job.id)
     session.refresh(changed)
     return job_public(changed)
+
+
+@router.post(
+    "/{job_id}/confirm", response_model=JobPublic,
+    summary="review → slicing (confirm the suggestion) or, with annotations, review → submitted",
+)
+def confirm(
+    request: Request,
+    job: ChangeableJob,
+    session: SessionDep,
+    settings: SettingsDep,
+    who: Submitter,
+    body: Annotated[ConfirmRequest | None, Body()] = None,
+) -> JobPublic:
+    """The owner's or an operator's verdict on a job in review.
+
+    No body (or ``{}``): the suggested annotations stand and the job goes on to slicing. With
+    ``{"annotations": {...}}`` (validated like an upload, against the job's photo): the job runs
+    the whole pipeline again with those annotations. Either way it is never held again.
+    """
+    from services.api.uploads import CheckedPhoto
+    from services.worker.reconstruct.photo import photo_info
+    from shared.jobstate import action_target
+
+    corrected = None
+    if body is not None and body.annotations is not None:
+        action_target("correct", JobStatus(job.status))  # 409 before any validation
+        path = settings.data_dir / "jobs" / job.id / job.photo
+        info = photo_info(path.read_bytes(), settings.max_megapixels)
+        photo = CheckedPhoto(data=b"", suffix=path.suffix.lstrip("."), width=info.width, height=info.height)
+        corrected, _blank = check_annotations(session, body.annotations, photo)
+    changed = confirm_job(session, job.id, actor=who.name, annotations=corrected)
+    session.commit()
+    enqueue(request, job.id, "reconstruct" if corrected is not None else "slice")
+    session.refresh(changed)
+    return job_public(changed, suggestion=True)
 
 
 @router.post("/{job_id}/print-result", summary="how the print ended (printer daemon)")
