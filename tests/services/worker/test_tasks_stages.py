@@ -15,7 +15,15 @@ from sqlalchemy.exc import OperationalError
 from services.worker.jobs import Outcome, get_database, reconstruct_job, slice_job
 from services.worker.tasks import backoff_s, is_transient
 from shared.db.models import AuditEntry, StageRun
-from shared.jobs import apply_action, create_job, get_job, job_public, new_job_id, transition
+from shared.jobs import (
+    apply_action,
+    confirm_job,
+    create_job,
+    get_job,
+    job_public,
+    new_job_id,
+    transition,
+)
 from shared.schemas.annotations import parse_annotations
 from shared.schemas.job import JobStatus
 
@@ -53,20 +61,27 @@ def test_reconstruct_then_slice_records_artifacts_metrics_and_stage_times(any_se
     job_id = new_job(any_settings, synthetic)
     assert reconstruct_job(db, any_settings, job_id) == Outcome.done
     j = job(any_settings, job_id)
-    assert j.status == JobStatus.slicing and j.attempts == 1
+    # ~7 px/mm cannot promise a 0.1 mm duplicate: the job waits for a person (see test_review_stage)
+    assert j.status == JobStatus.review and j.attempts == 1
+    assert j.review.needs_review and j.review.predicted_max_deviation_mm > 0.1
     assert j.metrics.px_per_mm > 5 and j.metrics.volume_mm3 > 100
-    assert set(j.artifacts) == {"key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json"}
+    assert set(j.artifacts) == {"key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png",
+                                "report.json", "suggested.json"}
+    assert slice_job(db, any_settings, job_id) == Outcome.skipped  # the chain's next link waits too
+    with db.session() as s:
+        confirm_job(s, job_id, actor="olga")
     assert slice_job(db, any_settings, job_id) == Outcome.done
     j = job(any_settings, job_id)
     assert j.status == JobStatus.ready and "key.gcode" in j.artifacts
     assert j.metrics.layers > 5 and j.metrics.print_time_s > 10 and j.metrics.filament_g > 0
-    for stage in ("submitted", "reconstructing", "slicing"):
+    for stage in ("submitted", "reconstructing", "review", "slicing"):
         assert j.stages[stage].started_at <= j.stages[stage].finished_at
     assert j.stages["ready"].started_at is not None
     gcode = (any_settings.data_dir / "jobs" / job_id / "key.gcode").read_text()
     assert gcode.count("\nG1 ") > 100
     report = json.loads((any_settings.data_dir / "jobs" / job_id / "report.json").read_text())
     assert report["slice"]["layers"] == j.metrics.layers
+    assert report["vision"]["needs_review"] is True  # the slice step keeps the vision block
     with db.session() as s:
         runs = [(r.stage, r.outcome) for r in s.query(StageRun).filter_by(job_id=job_id).order_by(StageRun.id)]
     assert runs == [("reconstructing", "ok"), ("slicing", "ok")]
