@@ -215,6 +215,28 @@ class Api:
         assert r.status_code in (200, 202), r.text
         return r.json()
 
+    def approve_refused(self, job_id: str) -> int:
+        """Try to approve; the status code of the refusal (fails if it was accepted)."""
+        r = self.http.post(f"/api/jobs/{job_id}/approve", json={})
+        assert r.status_code >= 400, r.text
+        return r.status_code
+
+    def confirm(self, job_id: str, annotations: dict | None = None) -> dict:
+        """A person's verdict on a job in review: the suggestion as it is, or their annotations."""
+        r = self.http.post(f"/api/jobs/{job_id}/confirm",
+                           json={} if annotations is None else {"annotations": annotations})
+        assert r.status_code == 200, r.text
+        return r.json()
+
+    def wait_ready(self, job_id: str, timeout_s: float, reviewer: Api | None = None) -> dict:
+        """Wait until the job is ready; if it waits in review first, ``reviewer`` (this client if
+        None) confirms the suggestion as a person would. The job says whether it was held."""
+        job = self.wait_status(job_id, {"review", "ready"}, timeout_s)
+        if job["status"] == "review":
+            (reviewer or self).confirm(job_id)
+            job = self.wait_status(job_id, "ready", timeout_s)
+        return job
+
     def wait_status(self, job_id: str, wanted: set[str] | str, timeout_s: float) -> dict:
         """Wait until the job reaches one of ``wanted``; fail early if it ends anywhere else."""
         wanted = {wanted} if isinstance(wanted, str) else set(wanted)

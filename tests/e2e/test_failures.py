@@ -30,7 +30,7 @@ def test_a_worker_killed_during_reconstruction_is_replaced_and_the_job_completes
     assert alice.job(job["id"])["status"] == "reconstructing", "nobody else touched it"
 
     farm.start_worker("replacement")  # Redis hands the task over after its visibility timeout
-    ready = alice.wait_status(job["id"], "ready", timeout_s=90)
+    ready = alice.wait_ready(job["id"], timeout_s=90, reviewer=bob)
     assert set(ARTIFACTS) <= set(ready["artifacts"])
     bob.approve(job["id"])
     done = bob.wait_status(job["id"], "completed", timeout_s=60)
@@ -51,12 +51,12 @@ def test_restarting_the_api_mid_flow_loses_nothing(farm, synthetic_key):
     bob = farm.client("operator")
     first = alice.submit(photo, annotations)
     second = alice.submit(photo, annotations)
-    alice.wait_status(first["id"], {"reconstructing", "slicing", "ready"}, timeout_s=60)
+    alice.wait_status(first["id"], {"reconstructing", "review", "slicing", "ready"}, timeout_s=60)
 
     farm.kill_api()  # while the worker is busy: it writes to Postgres, not through the API
     farm.start_api()
-    for j in (first, second):
-        alice.wait_status(j["id"], "ready", timeout_s=120)
+    for j in (first, second):  # the owner confirms a job held in review
+        alice.wait_ready(j["id"], timeout_s=120)
 
     bob.approve(first["id"], printer="p1")
     bob.wait_status(first["id"], "printing", timeout_s=30)
@@ -88,7 +88,7 @@ def test_a_daemon_killed_mid_print_interrupts_the_job_and_the_printer_comes_back
     bob = farm.client("operator")
     job = alice.submit(photo, annotations)
     spare = alice.submit(photo, annotations)  # sliced meanwhile, for after the recovery
-    bob.wait_status(job["id"], "ready", timeout_s=90)
+    bob.wait_ready(job["id"], timeout_s=90)
     bob.approve(job["id"], printer="p1")
     bob.wait_status(job["id"], "printing", timeout_s=30)
     wait_until(lambda: (bob.printer("p1").get("progress") or {}).get("lines_sent", 0) > 5, 30, "the print to run")
@@ -103,7 +103,7 @@ def test_a_daemon_killed_mid_print_interrupts_the_job_and_the_printer_comes_back
     assert p["error"] is None and p["job_id"] is None
 
     # the recovered printer takes the next job, and the interrupted one can be retried by its owner
-    bob.wait_status(spare["id"], "ready", timeout_s=90)
+    bob.wait_ready(spare["id"], timeout_s=90)
     bob.approve(spare["id"], printer="p1")
     again = bob.wait_status(spare["id"], "printing", timeout_s=30)
     assert again["printer"] == "p1"

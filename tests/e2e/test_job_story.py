@@ -1,10 +1,12 @@
 """The whole story on a real farm: Postgres, Redis, a separate Celery worker, printer daemons on
-simulated Marlin printers. A submitter sends a photo, workers reconstruct and slice it, an operator
+simulated Marlin printers. A submitter sends a photo, workers reconstruct and slice it (a job the
+photo does not confirm well enough waits in review until a person confirms it), an operator
 approves it, a printer prints it, and everything it made can be downloaded.
 """
 
 from __future__ import annotations
 
+import json
 from datetime import datetime
 
 import pytest
@@ -33,9 +35,16 @@ def test_a_photo_becomes_a_printed_key(farm, synthetic_key):
     job = alice.submit(photo, annotations)
     assert job["status"] == "submitted" and job["owner"].startswith("submitter")
 
-    # The worker reconstructs and slices it; the job waits for an operator.
+    # The worker reconstructs it; at 1600x1200 (~18 px/mm) the photo cannot promise a 0.1 mm
+    # duplicate, so the job waits in review until Bob confirms the suggestion; then it is sliced
+    # and waits for an operator's approval.
+    held = alice.wait_status(job["id"], {"review", "ready"}, timeout_s=90)
+    if held["status"] == "review":
+        assert held["review"]["needs_review"] and held["suggested_annotations"]["blank"] == "KW1"
+        assert bob.confirm(job["id"])["status"] == "slicing"
     job = alice.wait_status(job["id"], "ready", timeout_s=90)
     assert {"submitted", "reconstructing", "slicing", "ready"} <= set(job["stages"])
+    assert job["review"] is not None and job["review"]["code"]
     m = job["metrics"]
     assert m["px_per_mm"] > 0 and m["volume_mm3"] > 0 and m["print_time_s"] > 0 and m["layers"] > 0
     assert set(ARTIFACTS) <= set(job["artifacts"])
@@ -61,6 +70,8 @@ def test_a_photo_becomes_a_printed_key(farm, synthetic_key):
     for step in ("approve", "claim"):
         assert step in actions, actions
     assert actions.index("approve") < actions.index("claim")
+    if held["status"] == "review":
+        assert actions.index("status:reconstructing->review") < actions.index("confirm") < actions.index("approve")
     by = {a["action"]: a["actor"] for a in audit}
     assert by["approve"].startswith("operator") and by["claim"] == "d300-1"
     assert audit[-1]["action"].endswith("->completed")
@@ -91,8 +102,8 @@ def test_two_workers_and_three_printers_finish_ten_jobs_one_at_a_time_per_printe
     bob = farm.client("operator")
 
     ids = [alice.submit(photo, annotations)["id"] for _ in range(10)]
-    for job_id in ids:  # approve each as soon as it is sliced, for whichever printer is free
-        bob.wait_status(job_id, "ready", timeout_s=150)
+    for job_id in ids:  # confirm each if it waits in review, approve it as soon as it is sliced
+        bob.wait_ready(job_id, timeout_s=150)
         bob.approve(job_id)
     jobs = [bob.wait_status(j, "completed", timeout_s=120) for j in ids]
 
@@ -114,3 +125,48 @@ def test_two_workers_and_three_printers_finish_ten_jobs_one_at_a_time_per_printe
     for w in ("worker-a", "worker-b"):
         log = next(c for c in farm.children.items if c.name == w).log_path.read_text()
         assert "keyprint.reconstruct" in log and "succeeded" in log, f"{w} ran no task"
+
+
+def test_a_photo_with_only_the_blank_waits_for_a_person_then_prints(farm, synthetic_key):
+    """Carol photographs a KW1 key and names the blank, nothing else: Keyprint finds the corners
+    and the cut itself. Not sure enough of its own marks, it holds the job and shows her what it
+    found and how sure it is; she confirms, an operator approves, the printer prints it."""
+    photo, _annotations = synthetic_key
+    farm.start_api()
+    farm.start_worker()
+    farm.start_printer("p1", "--instant", "--baud", "0")
+    farm.wait_printer("p1", "operational")
+    carol = farm.client("submitter")
+    bob = farm.client("operator")
+
+    job = carol.submit(photo, json.dumps({"blank": "KW1"}))
+    assert job["status"] == "submitted"
+
+    job = carol.wait_status(job["id"], {"review", "slicing", "ready"}, timeout_s=120)
+    review = job["review"]
+    assert review["auto"] == ["corners", "curves"]
+    assert set(review["corners"]) == {"O", "P", "R", "Q"} and set(review["curves"]) == {"upper"}
+    assert review["code"] and len(review["code"]) == 5  # KW1: five cuts
+    if job["status"] == "review":  # today's automatic corners are rarely sure enough
+        assert review["needs_review"]
+        assert review["confidence"] < 0.6 or review["predicted_max_deviation_mm"] > 0.1  # why
+        suggestion = job["suggested_annotations"]
+        assert suggestion["blank"] == "KW1" and set(suggestion["corners"]) == {"O", "P", "R", "Q"}
+        assert len(suggestion["curves"]["upper"]) > 20
+        assert json.loads(artifact(carol, job["id"], "suggested.json")) == suggestion
+        assert bob.approve_refused(job["id"]) == 409  # nothing to approve until she has decided
+        assert carol.confirm(job["id"])["status"] == "slicing"
+    job = carol.wait_status(job["id"], "ready", timeout_s=90)
+    assert job["confirmed"] is (job["stages"].get("review") is not None)
+
+    bob.approve(job["id"], printer="p1")
+    done = bob.wait_status(job["id"], "completed", timeout_s=120)
+    assert done["error"] is None
+    check_artifact("key.stl", artifact(carol, job["id"], "key.stl"))
+    report = json.loads(artifact(carol, job["id"], "report.json"))
+    assert set(report["vision"]["auto_corners"]["corners"]) == {"O", "P", "R", "Q"}  # the proposal
+    assert report["vision"]["bitting"]["upper"]["code_string"] == review["code"]
+    actions = [a["action"] for a in carol.audit(job["id"])]
+    assert actions[0] == "submit" and actions[-1].endswith("->completed")
+    if "confirm" in actions:
+        assert actions.index("status:reconstructing->review") < actions.index("confirm") < actions.index("approve")

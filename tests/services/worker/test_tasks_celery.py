@@ -86,6 +86,18 @@ def workers(tmp_path):
     log.close()
 
 
+def confirm_if_held(api, job_id, timeout):  # noqa: ANN001
+    """Wait for ready; a job held in review is confirmed by the operator (the slicing stage is then
+    sent on its own). Returns the job and the statuses seen."""
+    job, seen = wait_for(api, job_id, {"review", "ready", "failed"}, timeout)
+    if job["status"] == "review":
+        r = api.client.post(f"/api/jobs/{job_id}/confirm", headers=api.h("olga"))
+        assert r.status_code == 200 and r.json()["status"] == "slicing", r.text
+        job, more = wait_for(api, job_id, {"ready", "failed"}, timeout)
+        seen += more
+    return job, seen
+
+
 def wait_for(api, job_id, statuses, timeout):  # noqa: ANN001
     deadline = time.monotonic() + timeout
     seen = []
@@ -135,7 +147,7 @@ def test_a_worker_on_redis_reconstructs_and_slices_a_submitted_job(redis_setting
     api = make_api(redis_settings)
     workers(redis_settings)
     job_id = submit(api, big_synthetic)
-    job, seen = wait_for(api, job_id, {"ready", "failed"}, timeout=90)
+    job, seen = confirm_if_held(api, job_id, timeout=90)
     assert job["status"] == "ready", job["error"]
     assert seen[-1] == "ready" and "failed" not in seen
     assert {"key.stl", "key.gcode", "report.json"} <= set(job["artifacts"])
@@ -155,7 +167,7 @@ def test_a_worker_killed_mid_reconstruct_is_redelivered_to_the_next(redis_settin
     j = api.client.get(f"/api/jobs/{job_id}", headers=api.h("olga")).json()
     assert j["status"] == "reconstructing", "the kill must land inside the reconstruction"
     workers(redis_settings)
-    job, _ = wait_for(api, job_id, {"ready", "failed"}, timeout=90)
+    job, _ = confirm_if_held(api, job_id, timeout=90)
     assert job["status"] == "ready", job["error"]
     assert job["attempts"] == 1  # the redelivered run restarted the stage, it was not a new attempt
     actions = [a["action"] for a in api.client.get(f"/api/jobs/{job_id}/audit", headers=api.h("olga")).json()]
