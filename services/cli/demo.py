@@ -3,7 +3,9 @@
 It starts ``keyprint serve`` with one simulated printer as a child (its log goes to
 ``DATA/logs/serve.log``; the tokens serve creates go to ``DATA/demo-tokens.json``), waits for
 ``/healthz``, submits the bundled
-example photo and annotations as the submitter, approves the sliced job as the operator, shows
+example photo and annotations as the submitter, confirms the suggestion if the job waits in review
+(saying why it was held, as the dashboard shows an operator), approves the sliced job as the
+operator, shows
 the job's stage, print progress and temperatures until the simulated print completes, says where
 the artifacts are, and leaves the server running until Ctrl-C (or exits at once with
 ``--exit-when-done``). Everything goes through the public HTTP API, as a real client would.
@@ -211,6 +213,7 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
     tty = sys.stdout.isatty()
     last = ""
     approved = False
+    confirmed = False
     shown: set[str] = set()
     while True:
         if not server.alive():
@@ -224,6 +227,16 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
             _newline(tty, last)
             print(f"[{time.monotonic() - t0:6.1f}s] {name:<14} done in {took:.1f} s", flush=True)
             last = ""
+        if job["status"] == "review" and not confirmed:
+            _newline(tty, last)
+            say(f"held for review: {review_reason(job.get('review') or {})}; confirming the "
+                "suggestion as operator (the dashboard offers Confirm and Correct)")
+            r = http.post(f"/api/jobs/{job['id']}/confirm", headers=op_h, json={})
+            if r.status_code != 200:
+                raise UserError(f"confirmation refused ({r.status_code}): {_detail(r)}")
+            confirmed = True
+            last = ""
+            continue
         if job["status"] == "ready" and not approved:
             _newline(tty, last)
             m = job.get("metrics") or {}
@@ -252,6 +265,24 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
             _newline(tty, last)
             raise UserError(f"job {job['id']} still {job['status']} after {args.timeout:.0f} s")
         time.sleep(0.5)
+
+
+def review_reason(review: dict) -> str:
+    """Why a job waits for a person, from its ``review`` block: what scored low, what the photo
+    allows."""
+    from services.worker.vision.confidence import LOW, REVIEW_TOL_MM
+
+    low = [f"{kind[:-1]} {name} {v:.2f}" for kind in ("corners", "curves")
+           for name, v in (review.get(kind) or {}).items() if v < LOW]
+    parts = [f"confidence {review['confidence']:.2f}"] if review.get("confidence") is not None else []
+    if low:
+        parts.append(f"below {LOW:g}: {', '.join(low)}")
+    dev = review.get("predicted_max_deviation_mm")
+    if dev is not None and dev > REVIEW_TOL_MM:
+        parts.append(f"predicted deviation {dev:.3f} mm > {REVIEW_TOL_MM:g} mm")
+    if review.get("auto"):
+        parts.append(f"found without clicks: {' and '.join(review['auto'])}")
+    return "; ".join(parts) or "the photo did not confirm the annotations"
 
 
 def show_artifacts(job: dict, data_dir: Path, base: str) -> None:

@@ -22,6 +22,8 @@ def test_the_demo_prints_the_example_key_and_says_where_everything_is(cli_env, t
     assert r.returncode == 0, f"{out[-2000:]}\n{r.stderr[-2000:]}"
     assert "submitted job" in out and "approving as operator" in out
     assert "completed: printed in" in out
+    if "held for review" in out:  # the example's corners are kept clicks today (see docs/vision.md)
+        assert "confirming the suggestion as operator" in out and "confidence" in out
     for stage in ("reconstructing", "slicing", "printing"):
         assert stage in out, f"the demo shows the {stage} stage"
     assert "hotend" in out and "°C" in out, "temperatures are shown while printing"
