@@ -191,8 +191,16 @@ def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict
         ids = [api.submit(*photos[i % len(photos)])["id"] for i in range(PIPELINE_JOBS)]
         for w in range(workers):
             children.start(f"worker{w}", ["worker", "--concurrency", "1"])
-        wait_until(lambda: all(api.job(j)["status"] in ("ready", "failed") for j in ids), 900,
-                   f"{PIPELINE_JOBS} jobs through {workers} worker(s)", interval_s=0.5)
+
+        def through() -> bool:
+            """All jobs ready or failed; one held in review is confirmed at once, as its owner would."""
+            statuses = {j: api.job(j)["status"] for j in ids}
+            for j, status in statuses.items():
+                if status == "review":
+                    api.confirm(j)
+            return all(st in ("ready", "failed") for st in statuses.values())
+
+        wait_until(through, 900, f"{PIPELINE_JOBS} jobs through {workers} worker(s)", interval_s=0.5)
         jobs = [api.job(j) for j in ids]
         api.close()
     failed = [j for j in jobs if j["status"] != "ready"]
