@@ -1,7 +1,10 @@
 """The dashboard's story in headless Chromium against a real ``keyprint serve``.
 
 A submitter marks a synthetic photo by clicking (positions from its annotations, through the
-page's canvas transform) and submits it; the job is reconstructed and sliced by the real worker;
+page's canvas transform) and submits it; the job is reconstructed by the real worker; when the
+photo does not confirm the marks well enough the job waits in review: the page says why, draws
+the suggestion over the photo, the farm lists it under review, "Correct…" opens the annotator
+pre-filled with the suggestion, and the submitter confirms it; the job is sliced;
 an operator approves it on the farm view and watches the simulated printer's temperatures and
 progress change live; the job completes; the 3D and G-code views draw. No page logs a console
 error, and the submitter is never offered an operator's action. Screenshots of every page go to
@@ -104,6 +107,50 @@ def text_of(page, selector: str) -> str:
     return (page.locator(selector).first.text_content() or "").strip()
 
 
+def review_story(sub, base: str, job: dict) -> None:
+    """The submitter reads why the job waits, sees the suggestion, opens it pre-filled, confirms."""
+    job_id, suggested = job["id"], job["suggested_annotations"]
+    sub.wait_for_selector("#review-card:not([hidden])")
+    why = text_of(sub, "#review-why")
+    assert "confidence" in why and "mm" in why and "from your clicks" in why, why
+    marks = sub.eval_on_selector_all("#review-table tbody tr", "rows => rows.map(r => r.dataset.mark)")
+    assert marks == ["corner-O", "corner-P", "corner-R", "corner-Q", "curve-lower", "curve-upper"], marks
+    shown = text_of(sub, "#review-table tr[data-mark='corner-O'] td.num")
+    assert shown == f"{math.floor(job['review']['corners']['O'] * 100 + 0.5)} %", shown  # as Math.round
+    sub.wait_for_selector("#suggestion-canvas[data-drawn='true']", timeout=30_000)
+    assert canvas_ink(sub, "#suggestion-canvas") > 0.2, "the suggestion over the photo was not drawn"
+    assert sub.locator("#confirm-review").is_enabled()
+    screenshot(sub, "03a-job-review")
+
+    # the farm lists it under review, with a way to it
+    sub.click("a.nav-link[href='/']")
+    sub.wait_for_selector(f".group-review tr[data-job='{job_id}'] a:has-text('Review')")
+    assert sub.locator(".group-review .count").first.text_content() == "1"
+    sub.click(f".group-review tr[data-job='{job_id}'] a:has-text('Review')")
+    sub.wait_for_selector("#correct-review")
+
+    # "Correct…" opens the annotator with the suggestion in it, ready to fix
+    sub.click("#correct-review")
+    sub.wait_for_url(re.compile(rf"/new\?from={job_id}&correct=1$"))
+    sub.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600 && "
+                          "Object.keys(window.keyprintAnnotator.corners).length === 4", timeout=30_000)
+    assert text_of(sub, "#newjob-title") == f"Correct job {job_id[:8]}"
+    assert text_of(sub, "#submit-job") == "Submit correction"
+    held = sub.evaluate(f"window.keyprintAnnotator.annotations('{job['blank']}')")
+    for n in "OPRQ":
+        np.testing.assert_allclose(held["corners"][n], suggested["corners"][n], atol=0.006)
+    for curve in ("lower", "upper"):
+        assert len(held["curves"][curve]) == len(suggested["curves"][curve])
+        np.testing.assert_allclose(held["curves"][curve], suggested["curves"][curve], atol=0.006)
+    screenshot(sub, "03b-correct-prefilled")
+
+    # the suggestion looks right: back to the job, and confirm it as it is
+    sub.goto(f"{base}/jobs/{job_id}")
+    sub.wait_for_selector("#confirm-review")
+    sub.click("#confirm-review")
+    sub.wait_for_function("!['Review'].includes(document.querySelector('#job-status').textContent)", timeout=30_000)
+
+
 def test_dashboard_story(server, photo, browser):
     base, tokens = server["url"], server["tokens"]
     photo_path, ann = photo
@@ -160,9 +207,18 @@ def test_dashboard_story(server, photo, browser):
     sub.wait_for_url(re.compile(r"/jobs/[0-9a-zA-Z_-]+$"), timeout=30_000)
     job_id = sub.url.rsplit("/", 1)[1]
     sub.wait_for_selector("#job-status", timeout=30_000)
-    sub.wait_for_function("['Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
+    sub.wait_for_function("['Review', 'Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
                           timeout=240_000)
     status = text_of(sub, "#job-status")
+    client = Api(base, tokens["submitter"])
+    job = client.job(job_id)
+    client.close()
+    assert (status == "Review") == (job["status"] == "review"), (status, job["status"])
+    if status == "Review":  # at ~18 px/mm the photo cannot promise a 0.1 mm duplicate (today: always)
+        review_story(sub, base, job)
+        sub.wait_for_function("['Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
+                              timeout=240_000)
+        status = text_of(sub, "#job-status")
     assert status == "Ready", f"the job ended {status}: {text_of(sub, '.job-error')}"
     sub.wait_for_selector("#stl-view[data-ready='true']", timeout=30_000)
     sub.wait_for_selector("#gcode-view[data-ready='true']", timeout=30_000)
@@ -249,6 +305,8 @@ def test_dashboard_story(server, photo, browser):
     assert text_of(op, "[data-figure='actual_print']") != "—"
     audit = text_of(op, ".audit").lower()
     assert "approve" in audit and "pause" in audit, audit
+    if "review" in audit:
+        assert "confirm" in audit and "suggestion confirmed" in audit, audit
     screenshot(op, "09-job-completed-operator")
     op.click("a.nav-link[href='/blanks']")
     op.wait_for_selector("form.add-blank")

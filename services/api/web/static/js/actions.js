@@ -51,6 +51,19 @@ export async function retryJob(job) {
   }
 }
 
+/** A job in review: the suggestion as it is (no body), or a person's corrected annotations. */
+export async function confirmJob(job, annotations = null) {
+  try {
+    const j = await api(`/api/jobs/${job.id}/confirm`, { method: "POST", json: annotations ? { annotations } : {} });
+    if (j && j.id) putJob(j);
+    toast(annotations ? `Job ${shortId(job.id)} corrected: it runs again with your marks` : `Job ${shortId(job.id)} confirmed: slicing`, "ok");
+    return j;
+  } catch (e) {
+    toast(`${annotations ? "Correction" : "Confirm"} refused: ${e.message}`, "error");
+    throw e;
+  }
+}
+
 const PRINTER_COMMANDS = {
   pause: { label: "Pause", done: "pause requested" },
   resume: { label: "Resume", done: "resume requested" },

@@ -1,7 +1,7 @@
 // The single-page app: sign-in gate, top bar, and a router over history.pushState.
 // Pages are modules exporting render(main, params) → optional cleanup function.
 
-import { identify, session, signOut, atLeast } from "./auth.js";
+import { identify, session, signOut, atLeast, canOnJob } from "./auth.js";
 import { getToken } from "./api.js";
 import { h, clear, toast } from "./dom.js";
 import { on, onStreamState, startLive, stopLive, streamStatus } from "./store.js";
@@ -101,11 +101,14 @@ window.addEventListener("keyprint:unauthorized", () => {
 });
 
 // A toast when a job the page knew about finishes or needs a person, whatever page is open.
-const ENDINGS = { completed: "ok", failed: "error", interrupted: "error", ready: "info" };
+const ENDINGS = { completed: "ok", failed: "error", interrupted: "error", ready: "info", review: "info" };
 on((kind, job, old) => {
   if (kind !== "job" || !old || old.status === job.status || !ENDINGS[job.status]) return;
   if (job.status === "ready" && !atLeast("operator")) return;
-  const what = job.status === "ready" ? "is ready for approval" : `${job.status}${job.printer ? ` on ${job.printer}` : ""}`;
+  if (job.status === "review" && !canOnJob("confirm", job)) return;
+  const what = job.status === "ready" ? "is ready for approval"
+    : job.status === "review" ? "waits for you to confirm or correct its marks"
+    : `${job.status}${job.printer ? ` on ${job.printer}` : ""}`;
   toast(h("span", {}, h("a", { href: `/jobs/${job.id}` }, `Job ${job.id.slice(0, 8)}`), ` ${what}${job.error ? `: ${job.error}` : ""}`), ENDINGS[job.status]);
 });
 

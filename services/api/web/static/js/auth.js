@@ -58,6 +58,7 @@ export function canOnJob(action, job) {
       return operator;
     case "cancel":
     case "retry":
+    case "confirm":
       return operator || (atLeast("submitter") && job && job.owner === session.name);
     default:
       return false;

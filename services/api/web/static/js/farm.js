@@ -113,6 +113,9 @@ class PrinterCard {
 
 function jobRow(j) {
   const actions = h("td", { class: "row-actions" });
+  if (j.status === "review" && canOnJob("confirm", j)) {
+    actions.append(h("a", { class: "btn btn-small btn-primary", href: `/jobs/${j.id}`, "aria-label": `Review job ${shortId(j.id)}` }, "Review…"));
+  }
   if (j.status === "ready" && canOnJob("approve", j)) {
     actions.append(h("button", { type: "button", class: "btn btn-small btn-primary", onclick: () => approveJob(j), "aria-label": `Approve job ${shortId(j.id)}` }, "Approve"));
   }
@@ -162,6 +165,7 @@ export async function render(main) {
       h("span", { class: "pill" }, h("b", {}, count(ps, (p) => p.state === "printing")), " printing"),
       h("span", { class: "pill" }, h("b", {}, count(ps, (p) => p.state === "operational")), " idle"),
       h("span", { class: "pill" }, h("b", {}, count(ps, (p) => p.state === "offline" || p.state === "error")), " offline/error"),
+      h("span", { class: "pill pill-accent" }, h("b", {}, count(js, (j) => j.status === "review")), " awaiting review"),
       h("span", { class: "pill pill-accent" }, h("b", {}, count(js, (j) => j.status === "ready")), " awaiting approval"),
       h("span", { class: "pill" }, h("b", {}, count(js, (j) => j.status === "queued")), " queued"),
       (() => {
@@ -194,7 +198,7 @@ export async function render(main) {
   // printing job do not replace the buttons under the operator's pointer.
   const groupSigs = new Map();
   const rowSig = (j) => JSON.stringify([j.id, j.status, j.error, j.printer, j.metrics?.print_time_s, j.metrics?.filament_g,
-    canOnJob("approve", j), canOnJob("cancel", j), canOnJob("retry", j)]);
+    canOnJob("approve", j), canOnJob("cancel", j), canOnJob("retry", j), canOnJob("confirm", j)]);
 
   function renderQueue() {
     const showAll = filter.value === "all";

@@ -43,6 +43,7 @@ export function shortId(id) {
 }
 
 export const JOB_GROUPS = [
+  { key: "review", title: "Awaiting review (confirm or correct the marks)", states: ["review"] },
   { key: "ready", title: "Awaiting approval", states: ["ready"] },
   { key: "queued", title: "Queued", states: ["queued"] },
   { key: "printing", title: "Printing", states: ["printing", "paused"] },

@@ -1,10 +1,12 @@
 // The job view: status and actions, stage timeline, the photo with its marks, the rectified
 // blade beside the blank's reference image, the 3D key, the G-code layer by layer, figures,
-// audit trail and downloads. Updates live from the job's events.
+// audit trail and downloads. Updates live from the job's events. A job in review shows why it
+// waits (confidence per corner and curve, the predicted deviation, what was found without
+// clicks), draws the suggested marks over the photo, and offers Confirm and Correct.
 
 import { api, download, fetchArrayBuffer, fetchText, imageUrl } from "./api.js";
 import { canOnJob, canSubmit } from "./auth.js";
-import { approveJob, cancelJob, retryJob } from "./actions.js";
+import { approveJob, cancelJob, confirmJob, retryJob } from "./actions.js";
 import { referenceImage } from "./blankview.js";
 import { clear, h } from "./dom.js";
 import { duration, num, shortId, stateLabel, TERMINAL, when } from "./format.js";
@@ -12,6 +14,8 @@ import { drawLayer, parseGcode } from "./gcode.js";
 import { jobs, loadJob, on } from "./store.js";
 
 const FLOW = ["submitted", "reconstructing", "slicing", "ready", "queued", "printing", "completed"];
+const CORNER_NAMES = ["O", "P", "R", "Q"];
+const MARK_COLOURS = { corners: "#facc15", upper: "#22d3ee", lower: "#e879f9" };
 const ARTIFACT_INFO = {
   photo: "the uploaded photo",
   "key.stl": "3D model (STL, mm)",
@@ -21,7 +25,56 @@ const ARTIFACT_INFO = {
   "curves.json": "cut curves (mm)",
   "points.ply": "point cloud",
   "report.json": "reconstruction report",
+  "suggested.json": "the annotations Keyprint used (refined or found in the photo)",
 };
+
+const pct = (v) => (v === null || v === undefined ? "—" : `${Math.round(v * 100)} %`);
+
+/** The suggested corners and curves drawn over the photo, cropped to them (with a margin). */
+function drawSuggestion(canvas, image, ann) {
+  const pts = [...CORNER_NAMES.map((n) => ann.corners?.[n]).filter(Boolean),
+    ...Object.values(ann.curves || {}).flat()];
+  const W = image.naturalWidth, H = image.naturalHeight;
+  let [x0, y0, x1, y1] = [0, 0, W, H];
+  if (pts.length >= 2) {
+    const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+    const pad = 0.25 * Math.max(Math.max(...xs) - Math.min(...xs), Math.max(...ys) - Math.min(...ys)) + 20;
+    x0 = Math.max(0, Math.min(...xs) - pad); x1 = Math.min(W, Math.max(...xs) + pad);
+    y0 = Math.max(0, Math.min(...ys) - pad); y1 = Math.min(H, Math.max(...ys) + pad);
+  }
+  const cssW = Math.max(240, Math.min(canvas.parentElement?.clientWidth || 640, 720));
+  const k = cssW / (x1 - x0);
+  const dpr = Math.min(window.devicePixelRatio || 1, 2);
+  canvas.style.width = `${cssW}px`; canvas.style.height = `${Math.round((y1 - y0) * k)}px`;
+  canvas.width = Math.round(cssW * dpr); canvas.height = Math.round((y1 - y0) * k * dpr);
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.drawImage(image, x0, y0, x1 - x0, y1 - y0, 0, 0, cssW, (y1 - y0) * k);
+  const P = ([x, y]) => [(x + 0.5 - x0) * k, (y + 0.5 - y0) * k]; // pixel centres, as the pipeline
+  for (const [name, line] of Object.entries(ann.curves || {})) {
+    if (!line?.length) continue;
+    ctx.strokeStyle = MARK_COLOURS[name] || "#fff"; ctx.lineWidth = 2;
+    ctx.beginPath();
+    line.forEach((p, i) => (i ? ctx.lineTo(...P(p)) : ctx.moveTo(...P(p))));
+    ctx.stroke();
+  }
+  const c = CORNER_NAMES.map((n) => ann.corners?.[n]);
+  if (c.every(Boolean)) {
+    ctx.strokeStyle = "rgba(250,204,21,0.7)"; ctx.setLineDash([6, 4]); ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    c.forEach((p, i) => (i ? ctx.lineTo(...P(p)) : ctx.moveTo(...P(p))));
+    ctx.closePath(); ctx.stroke(); ctx.setLineDash([]);
+  }
+  ctx.font = "bold 13px system-ui"; ctx.lineWidth = 3;
+  CORNER_NAMES.forEach((n, i) => {
+    if (!c[i]) return;
+    const [x, y] = P(c[i]);
+    ctx.fillStyle = MARK_COLOURS.corners;
+    ctx.beginPath(); ctx.arc(x, y, 4, 0, Math.PI * 2); ctx.fill();
+    ctx.strokeStyle = "#0d1117"; ctx.strokeText(n, x + 6, y - 6); ctx.fillText(n, x + 6, y - 6);
+  });
+  canvas.dataset.drawn = "true";
+}
 
 function figure(label, value, id) {
   return h("div", { class: "figure" }, h("dt", {}, label), h("dd", { "data-figure": id }, value));
@@ -39,6 +92,7 @@ export async function render(main, [id]) {
   const timeline = h("ol", { class: "timeline", "aria-label": "Job stages" });
   const errorBox = h("div", { role: "alert", class: "job-error" });
   const progressBox = h("div", { class: "job-progress" });
+  const reviewBox = h("section", { class: "card review-card", id: "review-card", "aria-labelledby": "h-review", hidden: true });
   const figures = h("dl", { class: "figures", id: "figures" });
   const photoBox = h("div", { class: "media-box", id: "photo-box" });
   const rectBox = h("div", { class: "media-box", id: "rectified-box" });
@@ -56,7 +110,7 @@ export async function render(main, [id]) {
   const audit = h("tbody", {});
 
   main.append(
-    head, timeline, errorBox, progressBox,
+    head, timeline, errorBox, progressBox, reviewBox,
     h("div", { class: "job-grid" },
       h("section", { class: "card", "aria-labelledby": "h-photo" }, h("h2", { id: "h-photo" }, "Photo and marks"), photoBox),
       h("section", { class: "card", "aria-labelledby": "h-3d" }, h("h2", { id: "h-3d" }, "3D model"), stlBox),
@@ -75,6 +129,8 @@ export async function render(main, [id]) {
   let parsed = null;
   let viewer = null;
   let report = null;
+  let suggestion = job.suggested_annotations || null; // only the single-job answer carries it
+  let suggestionPhoto = null;
 
   function renderHead() {
     const actions = h("div", { class: "head-actions" });
@@ -93,6 +149,7 @@ export async function render(main, [id]) {
     clear(timeline);
     const reached = new Set(Object.keys(job.stages || {}));
     const stages = [...FLOW];
+    if (job.status === "review" || reached.has("review")) stages.splice(stages.indexOf("slicing"), 0, "review");
     if (TERMINAL.has(job.status) && job.status !== "completed") stages[stages.length - 1] = job.status;
     if (job.status === "paused" || reached.has("paused")) stages.splice(stages.indexOf("printing") + 1, 0, "paused");
     for (const s of stages) {
@@ -129,7 +186,9 @@ export async function render(main, [id]) {
       figure("Layers", m.layers ?? "—", "layers"),
       figure("Actual print time", m.actual_print_s ? duration(m.actual_print_s) : "—", "actual_print"),
       m.confidence !== null && m.confidence !== undefined ? figure("Lowest confidence", `${(m.confidence * 100).toFixed(0)} %`, "confidence") : null,
-      r.bitting?.code ? figure("Decoded bitting", String(r.bitting.code), "bitting") : null,
+      job.review?.code ? figure("Decoded bitting", job.review.code, "bitting")
+        : r.bitting?.code ? figure("Decoded bitting", String(r.bitting.code), "bitting") : null,
+      job.review?.predicted_max_deviation_mm ? figure("Predicted max deviation", num(job.review.predicted_max_deviation_mm, 3, "mm"), "predicted_dev") : null,
     ].filter(Boolean));
   }
 
@@ -266,8 +325,65 @@ export async function render(main, [id]) {
   const ro = new ResizeObserver(() => drawGcode());
   ro.observe(gcodeCanvas);
 
+  // Why a job waits for a person, what Keyprint suggests, and the two ways on.
+  function renderReview() {
+    const rv = job.review;
+    reviewBox.hidden = !rv;
+    if (!rv) return;
+    const inReview = job.status === "review";
+    const rows = [
+      ...CORNER_NAMES.filter((n) => rv.corners?.[n] !== undefined).map((n) => ["corner", n, rv.corners[n]]),
+      ...Object.entries(rv.curves || {}).map(([n, v]) => ["curve", n, v]),
+    ];
+    const lowest = rows.length ? Math.min(...rows.map((r) => r[2])) : null;
+    const auto = rv.auto?.length ? `found without clicks: ${rv.auto.join(" and ")}` : "from your clicks";
+    const why = [];
+    if (rv.confidence !== null && rv.confidence !== undefined) why.push(`lowest confidence ${pct(rv.confidence)}`);
+    if (rv.predicted_max_deviation_mm) why.push(`the photo's scale allows about ${num(rv.predicted_max_deviation_mm, 3, "mm")} at worst`);
+    const actions = h("div", { class: "review-actions" });
+    if (inReview && canOnJob("confirm", job)) {
+      actions.append(
+        h("button", { type: "button", class: "btn btn-primary", id: "confirm-review", onclick: async (ev) => {
+          const button = ev.currentTarget;
+          button.disabled = true;
+          try { await confirmJob(job); } catch (_) { button.disabled = false; }
+        } }, "Confirm"),
+        h("a", { class: "btn", id: "correct-review", href: `/new?from=${job.id}&correct=1` }, "Correct…"),
+        h("span", { class: "muted" }, " Confirm prints what Keyprint found; Correct opens the marks for you to fix."));
+    }
+    const canvas = h("canvas", { class: "suggestion", id: "suggestion-canvas", role: "img", "aria-label": "The photo with the suggested corners and curves" });
+    clear(reviewBox).append(
+      h("h2", { id: "h-review" }, inReview ? "Waiting for you: Keyprint is not sure enough of its marks" : "How sure the photo made the marks"),
+      h("p", { id: "review-why" }, `${rv.needs_review ? "Needs a person's look" : "Confident"} — ${why.join("; ") || "no figures"}; ${auto}${rv.code ? `; bitting code ${rv.code}` : ""}${job.confirmed ? "; confirmed by a person" : ""}.`),
+      h("div", { class: "review-grid" },
+        h("table", { class: "confidence", id: "review-table" },
+          h("thead", {}, h("tr", {}, ["Mark", "Confidence"].map((c) => h("th", { scope: "col" }, c)))),
+          h("tbody", {}, rows.map(([kind, n, v]) => h("tr", { class: v === lowest ? "lowest" : "", dataset: { mark: `${kind}-${n}` } },
+            h("td", {}, kind === "corner" ? `Corner ${n}` : `${n[0].toUpperCase()}${n.slice(1)} curve`),
+            h("td", { class: "num" }, h("span", { class: "bar", style: `--v:${Math.max(0, Math.min(1, v))}` }), ` ${pct(v)}`))))),
+        suggestion ? h("figure", { class: "suggestion-fig" }, canvas, h("figcaption", {}, "Suggested corners (O, P, R, Q) and curves on the photo")) : null),
+      actions);
+    if (suggestion) {
+      const paint = (im) => drawSuggestion(canvas, im, suggestion);
+      if (suggestionPhoto) paint(suggestionPhoto);
+      else imageUrl(`/api/jobs/${job.id}/artifacts/photo`).then((u) => {
+        const im = new Image();
+        im.onload = () => { suggestionPhoto = im; paint(im); };
+        im.src = u;
+      }).catch(() => {});
+    }
+  }
+
+  async function refreshSuggestion() {
+    try {
+      const full = await api(`/api/jobs/${job.id}`);
+      suggestion = full.suggested_annotations || null;
+    } catch (_) { /* keep what we had */ }
+    renderReview();
+  }
+
   function renderAll() {
-    renderHead(); renderTimeline(); renderProgress(); renderFigures(); renderDownloads(); renderMedia();
+    renderHead(); renderReview(); renderTimeline(); renderProgress(); renderFigures(); renderDownloads(); renderMedia();
   }
   renderAll();
   renderAudit();
@@ -278,7 +394,11 @@ export async function render(main, [id]) {
     job = jobs.get(job.id) || obj;
     renderHead(); renderTimeline(); renderProgress(); renderFigures(); renderMedia(); followLayer();
     if (downloads.children.length !== (job.artifacts || []).length + 1) renderDownloads();
-    if (job.status !== lastStatus) { lastStatus = job.status; renderAudit(); }
+    if (job.status !== lastStatus) {
+      lastStatus = job.status;
+      renderAudit();
+      if (job.status === "review") refreshSuggestion(); else renderReview();
+    }
   });
   return () => { off(); ro.disconnect(); viewer?.dispose(); };
 }

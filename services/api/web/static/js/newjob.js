@@ -1,10 +1,14 @@
 // New job: upload a photo, pick the blank, click the corners and curve points, watch the
-// rectified blade and the curves (mm) update, submit.
+// rectified blade and the curves (mm) update, submit. The curves, or the corners and the curves,
+// may be left to Keyprint (blanks that allow it: the API says which). With ?from=<id>&correct=1
+// the page corrects a job waiting in review: pre-filled with its suggestion, it posts the marks
+// to /api/jobs/<id>/confirm instead of making a new job.
 
 import { api, fetchBlob } from "./api.js";
 import { Annotator, CORNER_HINT, CORNERS } from "./annotator.js";
 import { dimensions, referenceImage, schematic } from "./blankview.js";
 import { clear, h, toast } from "./dom.js";
+import { confirmJob } from "./actions.js";
 import { apply, invert, warpBlade } from "./homography.js";
 import { navigate } from "./app.js";
 
@@ -43,9 +47,16 @@ export async function render(main, _params, query) {
   const checklist = h("ul", { class: "checklist", id: "checklist" });
   const submitErr = h("p", { class: "form-error", role: "alert", id: "submit-error" });
   const submit = h("button", { type: "submit", class: "btn btn-primary btn-block", id: "submit-job", disabled: true }, "Submit job");
+  const correcting = query.get("correct") === "1" ? query.get("from") : null; // a job in review
+  const autoMarks = h("input", { type: "checkbox", id: "auto-marks" });
+  const refineClicks = h("input", { type: "checkbox", id: "refine-clicks", checked: true });
+  const autoOptions = h("div", { class: "auto-options" },
+    h("label", { class: "check" }, autoMarks, " Let Keyprint find what I leave unmarked: the curves, or the corners and the curves (coded edge-cut blanks)"),
+    h("label", { class: "check" }, refineClicks, " Snap my clicks to the photo's edges (off: use them as clicked)"));
+  autoMarks.addEventListener("change", () => update());
 
   const form = h("form", { class: "newjob", "aria-labelledby": "newjob-title" },
-    h("div", { class: "page-head" }, h("h1", { id: "newjob-title" }, "New job")),
+    h("div", { class: "page-head" }, h("h1", { id: "newjob-title" }, correcting ? `Correct job ${correcting.slice(0, 8)}` : "New job")),
     h("div", { class: "newjob-grid" },
       h("section", { class: "card annot-card", "aria-labelledby": "step-photo" },
         h("h2", { id: "step-photo", class: "step" }, h("span", { class: "step-n" }, "1"), "Photo and marks"),
@@ -56,7 +67,8 @@ export async function render(main, _params, query) {
           h("label", { for: "blank-select", class: "sr-only" }, "Blank"), blankSelect, blankInfo),
         h("section", { class: "card", "aria-labelledby": "step-check" },
           h("h2", { id: "step-check", class: "step" }, h("span", { class: "step-n" }, "3"), "Rectified blade"),
-          h("div", { class: "rect-wrap" }, rect), rectNote, checklist, submitErr, submit))));
+          h("div", { class: "rect-wrap" }, rect), rectNote, checklist, correcting ? null : autoOptions, submitErr, submit))));
+  if (correcting) submit.textContent = "Submit correction";
   main.append(form);
 
   const ann = new Annotator(stage, { onChange: () => update() });
@@ -151,9 +163,12 @@ export async function render(main, _params, query) {
     if (!file) out.push("a photo");
     if (!blank) out.push("the blank");
     const nc = CORNERS.filter((n) => ann.corners[n]).length;
-    if (nc < 4) out.push(`${4 - nc} more corner${nc === 3 ? "" : "s"}`);
-    else if (blank && !Hm) out.push("corners that form a convex quadrilateral in the order O, P, R, Q");
-    for (const c of ann.curveNames) if (ann.curves[c].length < 2) out.push(`at least 2 points on the ${c} curve`);
+    const clicked = ann.curveNames.some((c) => ann.curves[c].length);
+    const auto = autoMarks.checked && !correcting;
+    if (auto && nc === 0 && clicked) out.push("the four corners the curve points are measured in (or no curve points)");
+    else if (nc < 4 && !(auto && nc === 0)) out.push(`${4 - nc} more corner${nc === 3 ? "" : "s"}`);
+    else if (nc === 4 && blank && !Hm) out.push("corners that form a convex quadrilateral in the order O, P, R, Q");
+    if (!(auto && !clicked)) for (const c of ann.curveNames) if (ann.curves[c].length < 2) out.push(`at least 2 points on the ${c} curve`);
     return out;
   }
 
@@ -162,7 +177,11 @@ export async function render(main, _params, query) {
     const Hi = Hm && invert(Hm);
     const item = (ok, text) => h("li", { class: ok ? "ok" : "todo" }, h("span", { class: "tick", "aria-hidden": "true" }, ok ? "✓" : "•"), text);
     const nc = CORNERS.filter((n) => ann.corners[n]).length;
-    const rows = [item(!!file, file ? `Photo ${ann.W}×${ann.H} px` : "Photo"), item(!!blank, blank ? `Blank ${blank.name}` : "Blank"), item(nc === 4 && !!Hm, `Corners ${nc}/4`)];
+    const auto = autoMarks.checked && !correcting;
+    const clicked = ann.curveNames.some((c) => ann.curves[c].length);
+    const rows = [item(!!file, file ? `Photo ${ann.W}×${ann.H} px` : "Photo"), item(!!blank, blank ? `Blank ${blank.name}` : "Blank"),
+      auto && nc === 0 && !clicked ? item(true, "Corners and curves: Keyprint will find them") : item(nc === 4 && !!Hm, `Corners ${nc}/4`)];
+    if (auto && nc === 4 && !clicked) rows.push(item(true, "Curves: Keyprint will find them"));
     if (Hm && blank) {
       const w = Math.hypot(ann.corners.P[0] - ann.corners.O[0], ann.corners.P[1] - ann.corners.O[1]);
       const ppm = w / blank.length;
@@ -171,6 +190,7 @@ export async function render(main, _params, query) {
     }
     for (const c of ann.curveNames) {
       const pts = ann.curves[c];
+      if (auto && !clicked) break; // left to Keyprint
       let extra = "";
       if (Hi && pts.length) {
         const xs = pts.map((p) => apply(Hi, ...p)[0]);
@@ -234,11 +254,23 @@ export async function render(main, _params, query) {
     submitErr.textContent = "";
     const missing = problems();
     if (missing.length) { submitErr.textContent = `Still needed: ${missing.join(", ")}.`; return; }
+    submit.disabled = true;
+    submit.textContent = "Submitting…";
+    if (correcting) {
+      try {
+        await confirmJob({ id: correcting }, ann.annotations(blank.name));
+        navigate(`/jobs/${correcting}`);
+      } catch (e) {
+        submitErr.textContent = `The server refused the correction: ${e.message}`;
+        submit.disabled = false;
+        submit.textContent = "Submit correction";
+      }
+      return;
+    }
     const fd = new FormData();
     fd.append("photo", file, file.name);
     fd.append("annotations", JSON.stringify(ann.annotations(blank.name)));
-    submit.disabled = true;
-    submit.textContent = "Submitting…";
+    if (!refineClicks.checked) fd.append("refine", "false");
     try {
       const job = await api("/api/jobs", { method: "POST", form: fd });
       toast(`Job ${job.id.slice(0, 8)} submitted`, "ok");
@@ -278,7 +310,8 @@ export async function render(main, _params, query) {
       if (suggestion) {
         if (suggestion.blank && blanks.some((b) => b.name === suggestion.blank)) { blankSelect.value = suggestion.blank; chooseBlank(suggestion.blank); }
         ann.prefill(suggestion);
-        toast("Pre-filled with the job's marks — check each one before submitting", "info");
+        toast(correcting ? "Pre-filled with Keyprint's suggestion — fix what is wrong, then submit the correction"
+          : "Pre-filled with the job's marks — check each one before submitting", "info");
       }
     } catch (e) {
       toast(`Could not start from job ${from.slice(0, 8)}: ${e.message}`, "error");
