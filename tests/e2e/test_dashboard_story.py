@@ -331,3 +331,49 @@ def test_dashboard_story(server, photo, browser):
     log.assert_clean()
     sub_ctx.close()
     op_ctx.close()
+
+
+def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(server, browser, tmp_path):
+    """A KW1 photo with no marks at all is accepted once the person asks Keyprint to find them; a
+    track key without curves is refused with the API's message, shown on the page."""
+    seed = json.loads((REPO / "shared" / "seed" / "blanks.json").read_text())
+    kw1 = BlankSpec.model_validate(next(b for b in seed if b["name"] == "KW1"))
+    path = tmp_path / "kw1.jpg"
+    path.write_bytes(synthesize(kw1, 3, (1600, 1200)).jpeg)
+    log = ConsoleLog()
+    ctx = browser.new_context(viewport=VIEWPORT)
+    page = ctx.new_page()
+    log.watch(page)
+    sign_in(page, server["url"], server["tokens"]["submitter"])
+    page.click("a.nav-link[href='/new']")
+    page.set_input_files("#photo-input", str(path))
+    page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
+
+    # a track key: the curves cannot be found automatically, and the API says so
+    page.select_option("#blank-select", BLANK)
+    assert page.locator("#submit-job").is_disabled()  # without the option, the marks are needed
+    page.check("#auto-marks")
+    assert "Keyprint will find them" in text_of(page, "#checklist")
+    page.click("#submit-job")
+    page.wait_for_function("document.querySelector('#submit-error').textContent.includes('cannot be found automatically')")
+    assert BLANK in text_of(page, "#submit-error")
+    refused = [e for e in log.errors if "status of 422" in e]
+    assert len(refused) == 1  # the browser logs the refused request itself: expected, once
+    log.errors.remove(refused[0])
+
+    # a coded edge blank: submitted with only the blank, it becomes a job
+    page.select_option("#blank-select", "KW1")
+    page.wait_for_function("!document.querySelector('#submit-job').disabled")
+    screenshot(page, "11-new-job-automatic")
+    page.click("#submit-job")
+    page.wait_for_url(re.compile(r"/jobs/[0-9a-f]+$"), timeout=30_000)
+    job_id = page.url.rsplit("/", 1)[1]
+    client = Api(server["url"], server["tokens"]["submitter"])
+    try:
+        assert client.job(job_id)["blank"] == "KW1"
+        r = client.http.get(f"/api/jobs/{job_id}/audit")
+        assert r.json()[0]["detail"] == "blank KW1"
+    finally:
+        client.close()
+    log.assert_clean()
+    ctx.close()

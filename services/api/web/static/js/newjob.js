@@ -51,7 +51,7 @@ export async function render(main, _params, query) {
   const autoMarks = h("input", { type: "checkbox", id: "auto-marks" });
   const refineClicks = h("input", { type: "checkbox", id: "refine-clicks", checked: true });
   const autoOptions = h("div", { class: "auto-options" },
-    h("label", { class: "check" }, autoMarks, " Let Keyprint find what I leave unmarked: the curves, or the corners and the curves (coded edge-cut blanks)"),
+    h("label", { class: "check" }, autoMarks, " Let Keyprint find what I leave unmarked: the curves, or the corners and the curves, where the blank allows it"),
     h("label", { class: "check" }, refineClicks, " Snap my clicks to the photo's edges (off: use them as clicked)"));
   autoMarks.addEventListener("change", () => update());
 
@@ -210,6 +210,7 @@ export async function render(main, _params, query) {
 
   function chooseBlank(name) {
     blank = blanks.find((b) => b.name === name) || null;
+    submitErr.textContent = ""; // a refusal was about the previous choice
     clear(blankInfo);
     if (blank) {
       blankInfo.append(h("div", { class: "ref-pair ref-pair-compact" }, referenceImage(blank), schematic(blank)),
