@@ -98,7 +98,7 @@ class JobMetrics(BaseModel):
     filament_g: float | None = None
     layers: int | None = None
     actual_print_s: float | None = None
-    confidence: float | None = None  # lowest corner/curve confidence, when automatic
+    confidence: float | None = None  # the vision step's overall (lowest) confidence, see JobReview
 
 
 class JobReview(BaseModel):
