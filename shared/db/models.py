@@ -95,7 +95,7 @@ class Job(Base):
     annotations: Mapped[dict[str, Any]] = mapped_column(JSON)
     photo: Mapped[str] = mapped_column(String(64))  # file name inside DATA/jobs/<id>/
     printer: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)  # lists: newest first
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     queued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
