@@ -175,9 +175,9 @@ def cancel(job: ChangeableJob, session: SessionDep, who: Submitter) -> JobPublic
 def retry(request: Request, job: ChangeableJob, session: SessionDep, who: Submitter) -> JobPublic:
     changed = apply_action(session, job.id, "retry", actor=who.name)
     session.commit()
+    public = job_public(changed)  # what the retry did: a worker may take the job at once
     enqueue(request, job.id)
-    session.refresh(changed)
-    return job_public(changed)
+    return public
 
 
 @router.post(
@@ -211,9 +211,9 @@ def confirm(
         corrected, _blank = check_annotations(session, body.annotations, photo)
     changed = confirm_job(session, job.id, actor=who.name, annotations=corrected)
     session.commit()
+    public = job_public(changed, suggestion=True)  # what the verdict did, before a worker moves on
     enqueue(request, job.id, "reconstruct" if corrected is not None else "slice")
-    session.refresh(changed)
-    return job_public(changed, suggestion=True)
+    return public
 
 
 @router.post("/{job_id}/print-result", summary="how the print ended (printer daemon)")

@@ -40,6 +40,27 @@ def test_a_job_the_broker_never_got_is_sent_again(sqlite_api, synthetic):
     assert lost_jobs(api.db, api.settings) == []
 
 
+def test_a_job_confirmed_while_the_broker_was_down_is_sent_again_and_review_never(sqlite_api, synthetic):
+    from shared.jobs import confirm_job, get_job, transition
+    from shared.schemas.job import JobStatus
+
+    api = sqlite_api
+    job_id = submit(api, synthetic).json()["id"]
+    advance(api, job_id, "reconstructing")
+    with api.db.session() as s:
+        transition(s, get_job(s, job_id), JobStatus.review, actor="worker")
+    age(api, job_id, updated_at=3600, enqueued_at=3600)
+    assert lost_jobs(api.db, api.settings) == []  # a job in review waits for a person, not a worker
+    with api.db.session() as s:
+        confirm_job(s, job_id, actor="olga")  # ... and the send that follows failed
+    age(api, job_id, updated_at=60)
+    assert lost_jobs(api.db, api.settings, redelivering_broker=True) == [job_id]
+    sent_before = len(broker_messages(api))
+    run_once(api.db, api.app.state.celery, api.settings)
+    assert len(broker_messages(api)) == sent_before + 1 and job_id in broker_messages(api)[-1][1]
+    assert lost_jobs(api.db, api.settings) == []
+
+
 def test_a_stalled_stage_is_resent_only_on_the_embedded_broker(sqlite_api, synthetic):
     api = sqlite_api
     job_id = submit(api, synthetic).json()["id"]
