@@ -373,6 +373,26 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
         assert client.job(job_id)["blank"] == "KW1"
         r = client.http.get(f"/api/jobs/{job_id}/audit")
         assert r.json()[0]["detail"] == "blank KW1"
+
+        # Keyprint's own corners are not sure enough today: the job waits; the person corrects it
+        # (here: submits the pre-filled suggestion as their correction) and it runs again
+        page.wait_for_function("['Review', 'Ready', 'Failed'].includes(document.querySelector('#job-status').textContent)",
+                               timeout=180_000)
+        if text_of(page, "#job-status") == "Review":
+            assert "found without clicks: corners and curves" in text_of(page, "#review-why")
+            page.click("#correct-review")
+            page.wait_for_function("window.keyprintAnnotator && Object.keys(window.keyprintAnnotator.corners).length === 4"
+                                   " && window.keyprintAnnotator.curves.upper.length > 20", timeout=30_000)
+            page.click("#submit-job")
+            page.wait_for_url(re.compile(rf"/jobs/{job_id}$"), timeout=30_000)
+            client.wait_status(job_id, "ready", timeout_s=180)
+            job = client.job(job_id)
+            assert job["confirmed"] is True and job["attempts"] == 2 and job["review"]["auto"] == []
+            actions = [a["action"] for a in client.audit(job_id)]
+            held = actions.index("status:reconstructing->review")
+            assert actions[held + 1:held + 4] == ["correct", "status:submitted->reconstructing",
+                                                  "status:reconstructing->slicing"], actions
+            page.wait_for_function("document.querySelector('#job-status').textContent === 'Ready'", timeout=30_000)
     finally:
         client.close()
     log.assert_clean()
