@@ -201,15 +201,16 @@ def slice_mesh(
     lines = finish_gcode(body, parsed, est.total_s, est.move_s)
     filament = filament_used_mm(parsed)
     bounds = [[round(float(v), 3) for v in placed.bounds[0]], [round(float(v), 3) for v in placed.bounds[1]]]
+    time_s = round(est.total_s, 1)  # one figure in the header and the summary (a reader compares them)
     header = header_lines(
-        time_s=est.total_s,
+        time_s=time_s,
         filament_mm=filament,
         profile=profile,
         layer_count=len(layers),
         layer_height=options.layer_height_mm,
         bounds=bounds,
         backend="builtin",
-        time_text=format_duration(est.total_s),
+        time_text=format_duration(time_s),
     )
     gcode = "\n".join(header + lines) + "\n"
     cm3 = filament * profile.filament_area_mm2 / 1000.0
@@ -218,15 +219,15 @@ def slice_mesh(
         printer=profile.name,
         layers=len(layers),
         layer_height_mm=options.layer_height_mm,
-        time_s=round(est.total_s, 1),
-        time_text=format_duration(est.total_s),
+        time_s=time_s,
+        time_text=format_duration(time_s),
         filament_mm=round(filament, 2),
         filament_cm3=round(cm3, 4),
         filament_g=round(cm3 * profile.filament_density_g_cm3, 3),
         bounds=bounds,
         mesh_volume_cm3=round(float(placed.volume) / 1000.0, 4),
         wall_s=round(time.perf_counter() - t0, 3),
-        motion_model_time_s=round(est.total_s, 1),
+        motion_model_time_s=time_s,
         warnings=warnings,
     )
     return SliceResult(gcode, summary, placed, layers)
