@@ -168,13 +168,28 @@ def review_summary(vision: dict, auto: list[str]) -> dict:
     }
 
 
-def _rounded(annotations, digits: int = 3) -> dict:  # noqa: ANN001 - Annotations
-    """The annotations' JSON with coordinates to a thousandth of a pixel (no float noise)."""
+SUGGESTION_TOLERANCE_PX = 0.25
+
+
+def suggestion(annotations, tolerance_px: float = SUGGESTION_TOLERANCE_PX) -> dict:  # noqa: ANN001 - Annotations
+    """The improved annotations as a person would click them: corners to a thousandth of a pixel,
+    each curve simplified (Douglas-Peucker) to within ``tolerance_px`` of the refined one.
+
+    The refinement samples a curve every half pixel (thousands of points); a person confirming
+    or correcting the suggestion needs its bends, and the reconstruction already used the dense
+    curve. A quarter pixel is well under what the photo's edges can tell.
+    """
+    import cv2
+    import numpy as np
+
     data = annotations.model_dump(mode="json", exclude_none=True)
     for name, p in (data.get("corners") or {}).items():
-        data["corners"][name] = [round(v, digits) for v in p]
+        data["corners"][name] = [round(v, 3) for v in p]
     for name, pts in (data.get("curves") or {}).items():
-        data["curves"][name] = [[round(v, digits) for v in p] for p in pts]
+        if len(pts) > 2:
+            pts = cv2.approxPolyDP(np.asarray(pts, np.float32).reshape(-1, 1, 2), tolerance_px, False)
+            pts = pts.reshape(-1, 2).tolist()
+        data["curves"][name] = [[round(float(v), 2) for v in p] for p in pts]
     return data
 
 
@@ -216,7 +231,7 @@ def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
         )
     except UserError as e:
         return fail_stage(db, job_id, JobStatus.reconstructing, str(e), started, directory)
-    suggested = _rounded(better)
+    suggested = suggestion(better)
     atomic_write_text(directory / "suggested.json", json.dumps(suggested) + "\n")
     auto = ["corners", "curves"] if auto_corners else ["curves"] if auto_curves else []
     review = review_summary(vision, auto)

@@ -134,3 +134,25 @@ def test_the_review_block_takes_the_lowest_of_refinement_and_proposal():
                  "code": "24987", "auto": ["corners", "curves"]}
     plain = review_summary({"confidence": None, "needs_review": False, "bitting": None}, [])
     assert plain["corners"] == {} and plain["code"] is None and plain["needs_review"] is False
+
+
+def test_a_suggested_curve_keeps_its_bends_within_a_quarter_pixel_and_drops_the_dense_samples():
+    import numpy as np
+    from shapely.geometry import LineString, Point
+
+    from services.worker.jobs import SUGGESTION_TOLERANCE_PX, suggestion
+    from shared.schemas.annotations import Annotations
+
+    bends = np.array([[100.0, 500.0], [300.0, 500.0], [340.0, 440.0], [380.0, 500.0], [900.0, 480.0]])
+    dense = np.concatenate([np.linspace(a, b, int(np.hypot(*(b - a)) * 2), endpoint=False)
+                            for a, b in zip(bends[:-1], bends[1:], strict=True)] + [bends[-1:]])
+    dense[:, 1] += 0.05 * np.sin(dense[:, 0])  # the refinement's sub-pixel wobble
+    corners = {"O": [100.0, 520.0], "P": [900.0, 500.0], "R": [900.0, 470.0], "Q": [100.0, 490.0]}
+    out = suggestion(Annotations(blank="KW1", corners=corners, curves={"upper": dense.tolist()}))
+    pts = out["curves"]["upper"]
+    assert 5 <= len(pts) <= 12 < len(dense)
+    line = LineString(pts)
+    assert max(line.distance(Point(p)) for p in dense) <= SUGGESTION_TOLERANCE_PX + 0.01
+    ends = [[round(float(v), 2) for v in dense[i]] for i in (0, -1)]
+    assert [pts[0], pts[-1]] == ends  # the ends stay where they were
+    assert out["corners"] == corners
