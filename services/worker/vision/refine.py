@@ -46,7 +46,15 @@ FAINT_SNR = 2.5  # ... and anything above this, further in than the chosen edge,
 WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
 JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
 GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
-END_MM = 0.3  # next to the shoulder and the tip other edges interfere: carry the offset on
+END_MM = 0.3  # next to the shoulder and the tip other edges interfere: carry the lines on
+CURVE_PASSES = 2
+CURVE_ORIENT_MIN = 0.6  # a curve's profile may be this far off its edge's normal (a click 3 px off)
+MERGE_PX = 3.0  # clicks closer than this are one vertex
+KINK_CLEAR_PX = 1.5  # no profile this close to a vertex: the blur rounds a kink
+EDGE_SIGMA_PX = 0.35  # an edge's position on one profile, px (blur, noise, JPEG)
+SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flank
+FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
+MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -282,65 +290,179 @@ def face_side(blank: BlankSpec, name: str) -> float:
     return -1.0 if name == "upper" else +1.0
 
 
+def _vertices(poly_mm: np.ndarray, merge: float = 0.0) -> np.ndarray:
+    """The polyline's vertices, with consecutive ones closer than ``merge`` mm replaced by their
+    mean: two clicks a pixel or two apart say nothing about the direction between them (the
+    clicks' noise does), and a segment that short has no profiles to correct it."""
+    v = [np.asarray(p, float) for p in poly_mm]
+    groups = [[v[0]]] if v else []
+    for p in v[1:]:
+        if np.hypot(*(p - np.mean(groups[-1], axis=0))) <= max(merge, 1e-9):
+            groups[-1].append(p)
+        else:
+            groups.append([p])
+    out = np.array([np.mean(g, axis=0) for g in groups]) if groups else np.zeros((0, 2))
+    # the curve's own ends stay where they were clicked
+    if len(groups) > 1 and len(v) > 1:
+        if len(groups[0]) > 1:
+            out = np.vstack([v[0], out[1:]]) if np.hypot(*(v[0] - out[1])) > max(merge, 1e-9) else out
+        if len(groups[-1]) > 1:
+            out = np.vstack([out[:-1], v[-1]]) if np.hypot(*(v[-1] - out[-2])) > max(merge, 1e-9) else out
+    return out
+
+
+def _segment_samples(v: np.ndarray, ds: float, clear: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample points every ``ds`` mm along each segment of ``v`` (k, 2), ``clear`` mm (at most a
+    quarter of the segment) short of its ends, where the blur rounds a kink.
+
+    Returns points (n, 2), the segment's unit normal (+y side) per point (n, 2), the segment index
+    (n,) and the parameter along it (n,) in (0, 1).
+    """
+    pts, nrm, seg, par = [], [], [], []
+    for j in range(len(v) - 1):
+        d = v[j + 1] - v[j]
+        L = float(np.hypot(*d))
+        c = min(clear, 0.25 * L)
+        s = np.arange(c, L - c + 1e-12, ds) if L - 2 * c > 0 else np.array([L / 2])
+        u = s / L
+        pts.append(v[j] + u[:, None] * d)
+        n = np.array([-d[1], d[0]]) / L
+        nrm.append(np.tile(n, (len(u), 1)))
+        seg.append(np.full(len(u), j))
+        par.append(u)
+    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(seg), np.concatenate(par)
+
+
+def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, gates=FIT_GATES_PX, moved=None):
+    """Per-vertex corrections (k, 2) mm of a polyline from candidate edges along its segments.
+
+    The clicked polyline is right up to the clicks' own noise; between two clicks the edge is
+    straight (a flank, a root) or gently curved where the clicks are dense. So the edge is
+    modelled as the same polyline with every vertex moved: each profile votes, through its
+    segment's two vertices, for the candidate nearest the current model (Tukey-weighted by its
+    distance, capped SNR-weighted), and a Gaussian prior of the clicks' sigma keeps every vertex
+    where the photo says nothing (and the along-line component on straight runs). A spike, a
+    shadow beside a few profiles or a gap cannot bend the line: the rest of the segment outvotes it.
+    Returns the corrections, the (n,) residual (px) of each profile's chosen candidate (NaN
+    where none is within the last gate) and its SNR (0 where none). ``moved`` (k, 2) mm: how
+    far the vertices already are from their clicks (the prior stays centred on the clicks).
+    """
+    n = len(seg)
+    offp = off * ppm  # px
+    # model offset of profile i: nrm_i . ((1 - u) d_j + u d_{j+1}), over columns [dx_j, dy_j]:
+    # each profile touches four unknowns, so the normal equations are built from 4x4 blocks
+    coef = np.column_stack([(1 - par) * nrm[:, 0], (1 - par) * nrm[:, 1], par * nrm[:, 0], par * nrm[:, 1]])
+    cols = 2 * seg[:, None] + np.arange(4)[None, :]
+    rows = np.arange(n)
+    prior = (EDGE_SIGMA_PX / CLICK_SIGMA_PX) ** 2 * np.eye(2 * k)
+    wsnr = np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP
+    d0 = np.zeros(2 * k) if moved is None else np.asarray(moved, float).reshape(-1) * ppm
+    d = np.zeros(2 * k)  # px
+    resid = np.full(n, np.nan)
+    cand = np.where(usable, offp, np.nan)
+    def model_of(d):
+        return (coef * d[cols]).sum(axis=1)
+
+    for gate in gates:
+        for _ in range(2):
+            model = model_of(d)
+            dist = np.abs(np.nan_to_num(cand, nan=np.inf) - model[:, None])
+            j = np.argmin(dist, axis=1)
+            r = cand[rows, j] - model
+            ok = np.isfinite(r) & (np.abs(np.nan_to_num(r, nan=np.inf)) < gate)
+            w = np.where(ok, wsnr[rows, j] * (1 - (np.nan_to_num(r) / gate) ** 2) ** 2, 0.0)
+            M = prior.copy()
+            np.add.at(M, (cols[:, :, None], cols[:, None, :]), w[:, None, None] * coef[:, :, None] * coef[:, None, :])
+            rhs = np.bincount(cols.ravel(), weights=(w * np.where(ok, cand[rows, j], 0.0))[:, None].repeat(4, 1).ravel() * coef.ravel(),
+                              minlength=2 * k) - prior @ d0
+            d = np.linalg.solve(M, rhs)
+        resid = np.where(ok, cand[rows, j] - model_of(d), np.nan)
+    return d.reshape(k, 2) / ppm, resid, np.where(ok, snr[rows, j], 0.0)
+
+
 def snap_polyline(
     gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
     search_px: float | None = None, length: float | None = None,
     size: tuple[int, int] | None = None, wall_depth: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Snap a polyline (n, 2) mm to its face edge along the normals (``face``: see face_side).
+    """Snap a polyline (n, 2) mm, ordered by x, to its face edge (``face``: see face_side).
 
-    Within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere:
-    there the offset from the polyline of the nearest snapped point is carried on.
+    Its vertices are moved (``_fit_vertices``) to fit the edge found along its segments' normals;
+    within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere,
+    so no profile is taken there and the end segments' lines are carried on.
     With the photo's ``size`` (w, h) px and the wall's depth (mm), candidates beyond half the
     predicted width of the visible wall (``walls.wall_offsets``) are not the face edge.
-    Returns the snapped points (m, 2) mm, a weak mask (m,), the SNR (m,), and the median SNR.
+    Returns the snapped polyline densely (m, 2) mm, a weak mask (m,) (no support nearby: the
+    clicked polyline, moved only with its neighbours), the SNR (m,), and the median SNR.
     """
     search_px = CURVE_SEARCH_PX if search_px is None else search_px
-    base, nrm = densify(poly_mm, CURVE_STEP_PX / ppm)
-    inside = base[:, 0] >= END_MM
-    if length is not None:
-        inside &= base[:, 0] <= length - END_MM
-    hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=4)
-    off, st = hits.offset.copy(), hits.strength.copy()
-    snr = st / hits.noise
-    fm_off, fm_st = hits.facemost(face, FACE_SNR * hits.noise)
-    if size is not None and wall_depth > 0:
-        wall_ok = _not_wall(fm_off[:, None], wall_offsets(H, size, wall_depth, base, nrm), face, ppm)[:, 0]
-        fm_st = np.where(wall_ok, fm_st, 0.0)
-    best = np.nan_to_num(fm_off)
-    strong = fm_st >= FACE_SNR * hits.noise
-    typical = float(np.median(fm_st[strong])) if strong.any() else 0.0
-    inner = np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not a window-edge artefact
-    usable = (snr >= FACE_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off) & inner
-    # A faint edge further towards the face than a strong one means the strong one is a wall or
-    # a shadow seen through a notch: then the face edge is too weak here to say, not the strong one.
-    faint_off, _ = hits.facemost(face, FAINT_SNR * hits.noise, rel=0.0)
-    outward = -face * (np.nan_to_num(off) - np.nan_to_num(faint_off)[:, None])
-    usable &= outward <= 1.0 / ppm
-    if size is not None and wall_depth > 0:
-        usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
-    # Continuity: among usable candidates, take the one closest to the neighbours' consensus.
-    r = 12  # samples either side (6 px): long enough to outvote clutter, short enough to bend
-    cons = _rolling_median(np.where(strong, best, np.nan), r)
-    cons = np.where(np.isfinite(cons), cons, 0.0)
-    dist = np.where(usable, np.abs(np.nan_to_num(off) - cons[:, None]), np.inf)
-    pick = np.argmin(dist, axis=1)
-    rows = np.arange(len(base))
-    chosen = off[rows, pick]
-    ok = np.isfinite(dist[rows, pick]) & (dist[rows, pick] <= JUMP_PX / ppm) & inside
-    final = np.where(ok, np.nan_to_num(chosen), 0.0)
-    # Short gaps (a glint, the blur where the curve meets the handle) are bridged by
-    # interpolating the neighbours' offsets from the polyline, which keeps the polyline's kinks;
-    # long gaps keep the clicks.
-    t_along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(base, axis=0).T))])
-    bridged = ~ok & (_short_gaps(~ok, t_along, GAP_BRIDGE_MM) | ~inside)
-    if ok.sum() >= 2 and bridged.any():
-        final[bridged] = np.interp(t_along[bridged], t_along[ok], final[ok])
-        ok = ok | bridged
-    pts = base + final[:, None] * nrm
-    s = np.where(ok, snr[rows, pick], snr[:, 0])
-    med = float(np.median(s[ok] if ok.any() else snr[:, 0]))
-    return pts, ~ok, s, med
+    v = _vertices(np.asarray(poly_mm, float), MERGE_PX / ppm)
+    if len(v) < 2:
+        return v, np.ones(len(v), bool), np.zeros(len(v)), 0.0
+    vv = v.copy()
+    for _ in range(CURVE_PASSES):  # the second pass searches along the corrected segments' normals
+        base, nrm, seg, par = _segment_samples(vv, CURVE_STEP_PX / ppm, KINK_CLEAR_PX / ppm)
+        inside = base[:, 0] >= END_MM
+        if length is not None:
+            inside &= base[:, 0] <= length - END_MM
+        hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=4, orient_min=CURVE_ORIENT_MIN)
+        off, st = hits.offset, hits.strength
+        snr = st / hits.noise
+        usable = (snr >= FACE_SNR) & np.isfinite(off) & inside[:, None]
+        usable &= np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not the window's rim
+        if size is not None and wall_depth > 0:
+            usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
+        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, moved=vv - v)
+        vv = vv + corr
+    vv = _extend_ends(vv, length)
+    # support per segment: the share of its profiles with an edge on the fitted line
+    hit = np.isfinite(resid)
+    nseg = len(v) - 1
+    cnt = np.bincount(seg, weights=inside.astype(float), minlength=nseg)
+    good = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
+    share = np.where(cnt > 0, good / np.maximum(cnt, 1), np.nan)
+    seg_snr = np.bincount(seg, weights=chosen_snr, minlength=nseg)
+    pts, pseg = _resample(vv, CURVE_STEP_PX / ppm)
+    # a segment entirely within the ends' zones takes its neighbour's support
+    share = _fill_nan(share)
+    weak = share[pseg] < MIN_SUPPORT
+    s = (seg_snr / np.maximum(good, 1))[pseg]
+    med = float(np.median(s[~weak])) if (~weak).any() else float(np.median(np.nan_to_num(snr[:, 0])))
+    return pts, weak, s, med
+
+
+def _fill_nan(v: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(v)
+    if not ok.any():
+        return np.zeros_like(v)
+    i = np.arange(len(v))
+    return np.interp(i, i[ok], v[ok])
+
+
+def _extend_ends(v: np.ndarray, length: float | None) -> np.ndarray:
+    """Slide the end vertices along their segments to x = 0 and x = ``length`` (the curve runs
+    from the shoulder to the tip; a click's error along a shallow end segment is only noise)."""
+    v = v.copy()
+    for end, nb, x_end in ((0, 1, 0.0), (-1, -2, length)):
+        if x_end is None:
+            continue
+        d = v[end] - v[nb]
+        if abs(d[0]) > 1e-9 and abs(d[1] / d[0]) < 1.0:
+            v[end] = v[nb] + d * (x_end - v[nb][0]) / d[0]
+    return v
+
+
+def _resample(v: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``ds`` mm along the polyline ``v`` (vertices included), and their segment."""
+    pts, seg = [], []
+    for j in range(len(v) - 1):
+        L = float(np.hypot(*(v[j + 1] - v[j])))
+        u = np.arange(0.0, 1.0, ds / L) if L > ds else np.array([0.0])
+        pts.append(v[j] + u[:, None] * (v[j + 1] - v[j]))
+        seg.append(np.full(len(u), j))
+    pts.append(v[-1:])
+    seg.append([len(v) - 2])
+    return np.concatenate(pts), np.concatenate(seg).astype(int)
 
 
 def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
