@@ -91,6 +91,35 @@ class EdgeHits:
         return np.where(any_ok, self.offset[rows, j], np.nan), np.where(any_ok, st[rows, j], 0.0)
 
 
+def gradient_profiles(
+    gray: np.ndarray, H: np.ndarray, base: np.ndarray, normal: np.ndarray, half_range: float,
+    step: float, smooth: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Profiles ``base + t * normal`` (mm) read from the photo: (t (m,), brightness (n, m),
+    gradient along the normal (n, m) in grey levels per mm, a robust estimate of its noise).
+
+    ``smooth``: Gaussian sigma (samples) along the profile before the derivative. The noise is
+    measured away from each profile's strongest edge (the blur of the edge itself is not noise).
+    """
+    t = np.arange(-half_range, half_range + step / 2, step)
+    pts = base[:, None, :] + t[None, :, None] * normal[:, None, :]
+    prof = sample(gray, apply_h(H, pts)).astype(np.float64)
+    if smooth > 0:
+        r = max(1, int(3 * smooth))
+        ker = np.exp(-0.5 * (np.arange(-r, r + 1) / smooth) ** 2)
+        ker /= ker.sum()
+        padded = np.pad(prof, ((0, 0), (r, r)), mode="edge")
+        prof = _conv_rows(padded, ker)
+    g = np.gradient(prof, step, axis=1)  # grey levels per mm
+    m = g.shape[1]
+    far = np.abs(np.arange(m)[None, :] - np.argmax(np.abs(g), axis=1)[:, None]) > 4 + 3 * smooth
+    quiet = g[far]
+    if quiet.size < 50:
+        quiet = g.reshape(-1)
+    noise = float(1.4826 * np.median(np.abs(quiet - np.median(quiet))) + 1e-6)
+    return t, prof, g, noise
+
+
 def find_edges(
     gray: np.ndarray,
     H: np.ndarray,
@@ -118,24 +147,10 @@ def find_edges(
     candidate must look like a step (``STEP_MONOTONE``), not a ridge.
     """
     n = len(base)
-    t = np.arange(-half_range, half_range + step / 2, step)
-    pts = base[:, None, :] + t[None, :, None] * normal[:, None, :]
-    prof = sample(gray, apply_h(H, pts)).astype(np.float64)
-    if smooth > 0:
-        r = max(1, int(3 * smooth))
-        ker = np.exp(-0.5 * (np.arange(-r, r + 1) / smooth) ** 2)
-        ker /= ker.sum()
-        padded = np.pad(prof, ((0, 0), (r, r)), mode="edge")
-        prof = _conv_rows(padded, ker)
-    g = np.gradient(prof, step, axis=1)  # grey levels per mm
+    t, prof, g, est = gradient_profiles(gray, H, base, normal, half_range, step, smooth)
+    noise = est if noise is None else noise
     a = np.abs(g)
     m = a.shape[1]
-    if noise is None:
-        far = np.abs(np.arange(m)[None, :] - np.argmax(a, axis=1)[:, None]) > 4 + 3 * smooth
-        quiet = g[far]
-        if quiet.size < 50:
-            quiet = g.reshape(-1)
-        noise = float(1.4826 * np.median(np.abs(quiet - np.median(quiet))) + 1e-6)
     is_max = np.zeros_like(a, dtype=bool)
     is_max[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] > a[:, 2:])
     score = np.where(is_max, a, 0.0)

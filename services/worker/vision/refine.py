@@ -333,7 +333,7 @@ def _segment_samples(v: np.ndarray, ds: float, clear: float) -> tuple[np.ndarray
     return np.concatenate(pts), np.concatenate(nrm), np.concatenate(seg), np.concatenate(par)
 
 
-def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, gates=FIT_GATES_PX, moved=None):
+def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GATES_PX, moved=None):
     """Per-vertex corrections (k, 2) mm of a polyline from candidate edges along its segments.
 
     The clicked polyline is right up to the clicks' own noise; between two clicks the edge is
@@ -355,7 +355,7 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, gates=FIT_GATES_PX, m
     cols = 2 * seg[:, None] + np.arange(4)[None, :]
     rows = np.arange(n)
     prior = (EDGE_SIGMA_PX / CLICK_SIGMA_PX) ** 2 * np.eye(2 * k)
-    wsnr = np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP
+    wsnr = (np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP) ** 2  # position variance ~ 1 / SNR^2
     d0 = np.zeros(2 * k) if moved is None else np.asarray(moved, float).reshape(-1) * ppm
     d = np.zeros(2 * k)  # px
     resid = np.full(n, np.nan)
@@ -370,6 +370,9 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, gates=FIT_GATES_PX, m
             j = np.argmin(dist, axis=1)
             r = cand[rows, j] - model
             ok = np.isfinite(r) & (np.abs(np.nan_to_num(r, nan=np.inf)) < gate)
+            # a segment moves its vertices only when most of its profiles agree on the edge
+            share = np.bincount(seg, weights=ok, minlength=k - 1) / np.maximum(np.bincount(seg, weights=inside, minlength=k - 1), 1)
+            ok &= share[seg] >= MIN_SUPPORT
             w = np.where(ok, wsnr[rows, j] * (1 - (np.nan_to_num(r) / gate) ** 2) ** 2, 0.0)
             M = prior.copy()
             np.add.at(M, (cols[:, :, None], cols[:, None, :]), w[:, None, None] * coef[:, :, None] * coef[:, None, :])
@@ -412,7 +415,7 @@ def snap_polyline(
         usable &= np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not the window's rim
         if size is not None and wall_depth > 0:
             usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
-        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, moved=vv - v)
+        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v)
         vv = vv + corr
     vv = _extend_ends(vv, length)
     # support per segment: the share of its profiles with an edge on the fitted line
