@@ -17,6 +17,7 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from services.worker.vision.edges import (
     LineFit,
@@ -378,9 +379,19 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GAT
             np.add.at(M, (cols[:, :, None], cols[:, None, :]), w[:, None, None] * coef[:, :, None] * coef[:, None, :])
             rhs = np.bincount(cols.ravel(), weights=(w * np.where(ok, cand[rows, j], 0.0))[:, None].repeat(4, 1).ravel() * coef.ravel(),
                               minlength=2 * k) - prior @ d0
-            d = np.linalg.solve(M, rhs)
+            d = _solve_banded(M, rhs)
         resid = np.where(ok, cand[rows, j] - model_of(d), np.nan)
     return d.reshape(k, 2) / ppm, resid, np.where(ok, snr[rows, j], 0.0)
+
+
+def _solve_banded(M: np.ndarray, rhs: np.ndarray, half: int = 3) -> np.ndarray:
+    """Solve ``M d = rhs`` for the symmetric positive definite ``M`` whose entries vanish beyond
+    ``half`` off the diagonal (a vertex only meets its neighbours), in O(n)."""
+    n = len(M)
+    ab = np.zeros((half + 1, n))
+    for k in range(half + 1):
+        ab[half - k, k:] = np.diagonal(M, k)
+    return solveh_banded(ab, rhs)
 
 
 def snap_polyline(
