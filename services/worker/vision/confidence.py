@@ -13,25 +13,35 @@ from __future__ import annotations
 import math
 
 KEPT_CLICK = 0.5
+PROJECTED = 0.65  # a corner on one trusted line, at the click's place along it
+FULLY_SNAPPED = 0.99  # a curve with less of it snapped to a clear edge has kept some clicks
 CORNER_SIGMA_OK_PX = 0.15  # a corner this well pinned down scores ~0.9
 CURVE_SNR_OK = 12.0  # a curve whose edge stands this far above the noise scores fully on contrast
 LOW = 0.6  # below this a person should look (the job waits for confirmation)
 
 
 def corner_confidence(refined: bool, sigma_px: float) -> float:
+    """From the estimated standard error of the refined corner; a corner projected onto one
+    trusted line (``sigma_px`` = the click's) scores ``PROJECTED``: exact across that line and
+    click-accurate along it, which the development photos show is within the bounds."""
     if not refined or not math.isfinite(sigma_px):
         return KEPT_CLICK
-    return round(max(KEPT_CLICK, math.exp(-0.1 * (sigma_px / CORNER_SIGMA_OK_PX) ** 2)), 3)
+    return round(max(PROJECTED, math.exp(-0.1 * (sigma_px / CORNER_SIGMA_OK_PX) ** 2)), 3)
 
 
 def curve_confidence(refined_fraction: float, median_snr: float) -> float:
-    """Snapped share of the curve times a contrast factor; never below a kept click's score
-    when nothing snapped (the clicks are then the curve)."""
+    """Snapped share of the curve times a contrast factor. Where any of it kept the clicks (or
+    followed an edge too faint to be sure of), that part is only as good as a click: the curve
+    scores at most ``KEPT_CLICK`` (development photos: such spans are where the worst
+    deviations are, 2-3 px)."""
     contrast = min(1.0, max(0.0, median_snr / CURVE_SNR_OK))
-    return round(max(KEPT_CLICK * (1.0 - refined_fraction), refined_fraction * contrast), 3)
+    c = max(KEPT_CLICK * (1.0 - refined_fraction), refined_fraction * contrast)
+    if refined_fraction < FULLY_SNAPPED:
+        c = min(c, KEPT_CLICK)
+    return round(c, 3)
 
 
-CURVE_FLOOR_PX = 3.0  # the worst point of a well-refined curve, px (development seeds: ~2.5 px)
+CURVE_FLOOR_PX = 2.2  # the worst point of a well-refined curve, px (development seeds: up to ~2.3 px)
 CORNER_GAIN = 2.0  # a corner's error reaches the far end of the blade about doubled
 REVIEW_TOL_MM = 0.10  # a duplicate should be within this; predicted worse → a person looks
 

@@ -56,6 +56,7 @@ EDGE_SIGMA_PX = 0.35  # an edge's position on one profile, px (blur, noise, JPEG
 SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flank
 FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
 MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
+CLEAR_SNR = 5.0  # ... and one whose edge is fainter than this on average
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -436,11 +437,14 @@ def snap_polyline(
     good = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
     share = np.where(cnt > 0, good / np.maximum(cnt, 1), np.nan)
     seg_snr = np.bincount(seg, weights=chosen_snr, minlength=nseg)
+    mean_snr = seg_snr / np.maximum(good, 1)
     pts, pseg = _resample(vv, CURVE_STEP_PX / ppm)
-    # a segment entirely within the ends' zones takes its neighbour's support
-    share = _fill_nan(share)
-    weak = share[pseg] < MIN_SUPPORT
-    s = (seg_snr / np.maximum(good, 1))[pseg]
+    # weak: too few of its profiles on the line, or an edge too faint to be sure it is the face's
+    # (the line is still followed, but the curve there is only about as good as the clicks);
+    # a segment entirely within the ends' zones takes its neighbours' verdict
+    clear = np.where(np.isfinite(share), ((share >= MIN_SUPPORT) & (mean_snr >= CLEAR_SNR)).astype(float), np.nan)
+    weak = _fill_nan(clear)[pseg] < 0.5
+    s = mean_snr[pseg]
     med = float(np.median(s[~weak])) if (~weak).any() else float(np.median(np.nan_to_num(snr[:, 0])))
     return pts, weak, s, med
 
