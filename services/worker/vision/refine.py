@@ -429,6 +429,9 @@ def snap_polyline(
             usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
         corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v)
         vv = vv + corr
+    if not np.isfinite(resid).any():  # nothing to go by: the clicks as they were
+        pts, _ = densify(np.asarray(poly_mm, float), CURVE_STEP_PX / ppm)
+        return pts, np.ones(len(pts), bool), np.zeros(len(pts)), 0.0
     vv = _extend_ends(vv, length)
     # support per segment: the share of its profiles with an edge on the fitted line
     hit = np.isfinite(resid)
