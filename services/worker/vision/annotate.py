@@ -145,7 +145,7 @@ def improve_annotations(
     if refine:
         gray = to_gray(image)
         corners = current.corners.model_dump()
-        cr = refine_corners(gray, blank, corners)
+        cr = refine_corners(gray, blank, corners, curves=current.curves.model_dump() if current.curves else None)
         new_curves = {}
         curve_info = {}
         for name in blank.cut.curves:

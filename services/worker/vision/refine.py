@@ -20,10 +20,12 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from services.worker.vision.edges import (
+    SATURATED,
     LineFit,
     apply_h,
     find_edges,
     fit_line,
+    gradient_profiles,
     homography,
     intersect,
     to_gray,
@@ -33,6 +35,9 @@ from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
 LINE_OF = {"O": ("lower", "shoulder"), "P": ("lower", "tip"), "R": ("upper", "tip"), "Q": ("upper", "shoulder")}
+FAINT_LINE_Z = 12.0  # a boundary found only by summing its profiles must stand this far out
+FAINT_EDGE_PX = 1.5  # one profile's position error on an edge of unit SNR, px (the blur's width)
+TIP_MARGIN_MM = 0.4  # the tip's profiles keep this far from where a curve meets it
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
@@ -111,8 +116,12 @@ class CornerRefinement:
 FACE_SIDE = {"lower": +1.0, "upper": -1.0, "tip": -1.0, "shoulder": -1.0}
 
 
-def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge."""
+def _line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge.
+
+    ``tip_face``: the (y0, y1) mm bands where the face reaches the tip (from the clicked
+    curves): elsewhere the tip's profiles would see a cut's edge or a groove's floor.
+    """
     L, w = blank.length, blank.width
     if name in ("lower", "upper"):
         xs = np.arange(0.3, L - 0.3, ds)
@@ -120,7 +129,9 @@ def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, 
         return np.column_stack([xs, np.full_like(xs, y)]), np.array([0.0, 1.0]), L
     if name == "tip":
         ys = np.arange(0.1 * w, 0.9 * w, ds)
-        return np.column_stack([np.full_like(ys, L), ys]), np.array([1.0, 0.0]), w
+        if tip_face is not None:
+            ys = ys[np.any([(ys >= a) & (ys <= b) for a, b in tip_face], axis=0)] if tip_face else ys[:0]
+        return np.column_stack([np.full_like(ys, L), ys]), np.array([1.0, 0.0]), (len(ys) * ds if tip_face is not None else w)
     # shoulder: only where the handle stands proud of the blade, near the blade
     over = (blank.handle.width - w) / 2
     if over < 0.6:
@@ -132,10 +143,10 @@ def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, 
     return np.column_stack([np.zeros_like(ys), ys]), np.array([1.0, 0.0]), 2 * (reach - 0.3)
 
 
-def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[LineFit | None, float | None]:
+def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None) -> tuple[LineFit | None, float | None]:
     """Fit one boundary line; also returns the gradient noise measured (for the next pass)."""
     ds = 2.0 / ppm  # a profile every 2 px
-    base, nrm, expected = _line_profiles(blank, name, ds)
+    base, nrm, expected = _line_profiles(blank, name, ds, tip_face)
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
@@ -152,7 +163,56 @@ def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[
     if fit is not None:
         fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
                   and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
+    if fit is None or not fit.ok:
+        faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
+        if faint is not None and faint.spread >= 0.25 * expected * ppm:
+            fit = faint
     return fit, hits.noise
+
+
+def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | None:
+    """The straight edge along a boundary when no single profile sees it clearly (low contrast
+    against the table, heavy blur): the line, over all profiles at once, along which the
+    gradient is strongest (either polarity, so a face brighter than the table in one place and
+    darker in another still counts). The sum over a hundred profiles lifts an edge of 2-3 noise
+    levels per profile well clear of the noise. None when even the sum does not stand out.
+    """
+    normals = np.tile(nrm, (len(base), 1))
+    t, prof, g, noise = gradient_profiles(gray, H, base, normals, search_px / ppm, 0.5 / ppm)
+    a = np.abs(g)
+    sat = prof >= SATURATED
+    a[sat | np.roll(sat, 2, axis=1) | np.roll(sat, -2, axis=1)] = 0.0
+    a[~_not_wall(np.broadcast_to(t, a.shape), wall, face, ppm)] = 0.0
+    bg = float(np.median(a))
+    along = (base - base[0]) @ np.array([-nrm[1], nrm[0]])
+    u = along / along[-1] if abs(along[-1]) > 1e-9 else np.zeros(len(base))
+    step = t[1] - t[0]
+    reach = search_px - 1.5
+    rows = np.arange(len(base))[:, None]
+
+    def score(A, B):
+        o = (A[None, :] * (1 - u)[:, None] + B[None, :] * u[:, None]) / ppm
+        f = np.clip((o - t[0]) / step, 0, len(t) - 1.001)
+        i0 = f.astype(int)
+        w = f - i0
+        return ((1 - w) * a[rows, i0] + w * a[rows, i0 + 1]).mean(axis=0)
+
+    best = (0.0, 0.0)
+    for grid in (np.arange(-reach, reach + 1e-9, 0.5), np.arange(-0.5, 0.5 + 1e-9, 0.1)):
+        A, B = np.meshgrid(best[0] + grid, best[1] + grid, indexing="ij")
+        sc = score(A.ravel(), B.ravel())
+        k = int(np.argmax(sc))
+        best, top = (float(A.ravel()[k]), float(B.ravel()[k])), float(sc[k])
+    snr = (top - bg) / noise
+    z = snr * np.sqrt(len(base))  # profiles 2 px apart: about independent
+    if z < FAINT_LINE_Z or max(abs(best[0]), abs(best[1])) >= reach:
+        return None
+    ends = apply_h(H, np.array([base[0] + best[0] / ppm * nrm, base[-1] + best[1] / ppm * nrm]))
+    d = ends[1] - ends[0]
+    nn = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12)
+    rms = float(min(1.0, FAINT_EDGE_PX / max(snr, 1e-6)))  # a profile's position error at that contrast
+    return LineFit(abc=np.array([nn[0], nn[1], -nn @ ends[0]]), inliers=len(base), candidates=len(base),
+                   rms=rms, spread=float(np.hypot(*d)), ok=rms <= LINE_MAX_RMS_PX * 2)
 
 
 def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float:
@@ -161,10 +221,34 @@ def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float
     return float(fit.rms * np.sqrt(1.0 / n + 12.0 * (pts_mu_dist / spread) ** 2 / n))
 
 
+def _tip_face(blank: BlankSpec, H: np.ndarray, curves: dict | None) -> list[tuple[float, float]] | None:
+    """The bands of y (mm) where the face reaches the tip, from the clicked curves (px), with a
+    margin for the clicks' noise and the blur; None without curves (the whole tip is searched)."""
+    if not curves or any(curves.get(n) is None or len(curves[n]) < 2 for n in blank.cut.curves):
+        return None
+    inv = np.linalg.inv(H)
+    at = {}
+    for n in blank.cut.curves:
+        mm = apply_h(inv, np.asarray(curves[n], float))
+        mm = mm[np.argsort(mm[:, 0])]
+        at[n] = float(np.interp(blank.length, mm[:, 0], mm[:, 1]))
+    m, w = TIP_MARGIN_MM, blank.width
+    if blank.cut is Cut.track:
+        bands = [(0.0, at["lower"] - m), (at["upper"] + m, w)]
+    elif blank.cut is Cut.double_edge:
+        bands = [(at["lower"] + m, at["upper"] - m)]
+    else:
+        bands = [(0.0, at["upper"] - m)]
+    return [(a, b) for a, b in bands if b - a > m]
+
+
 def refine_corners(
-    image: np.ndarray, blank: BlankSpec, corners: dict, *, seed: int = 0
+    image: np.ndarray, blank: BlankSpec, corners: dict, *, seed: int = 0, curves: dict | None = None
 ) -> CornerRefinement:
-    """Refine the four clicked corners (px) to the intersections of the blade's edge lines."""
+    """Refine the four clicked corners (px) to the intersections of the blade's edge lines.
+
+    ``curves`` (the clicked curves, px, by name) tell where the face reaches the tip; without
+    them the whole tip is searched."""
     gray = to_gray(image)
     clicked = {n: (float(corners[n][0]), float(corners[n][1])) for n in CORNER_NAMES}
     current = dict(clicked)
@@ -176,7 +260,8 @@ def refine_corners(
         H = homography(blade_frame(blank), corners_array(current))
         ppm = px_per_mm(H, blank)
         for name in noise:
-            fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name])
+            face = _tip_face(blank, H, curves) if name == "tip" else None
+            fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face)
         nxt = {}
         for c in CORNER_NAMES:
             lines = [fits[n] for n in LINE_OF[c]]
