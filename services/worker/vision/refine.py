@@ -44,6 +44,7 @@ LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles 
 LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
+MAX_PROJECT_MOVE_PX = 2.5  # ... nor a click moved further than this across its one trusted line (2.5 sigma)
 CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
 CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
@@ -273,7 +274,8 @@ def refine_corners(
             elif len(good) == 1:  # on the one trusted line, at the click's position along it
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
-            if p is None or np.hypot(*(p - click)) > MAX_CORNER_MOVE_PX:
+            limit = MAX_CORNER_MOVE_PX if how == "intersection" else MAX_PROJECT_MOVE_PX
+            if p is None or np.hypot(*(p - click)) > limit:
                 nxt[c], modes[c] = clicked[c], "click"
             else:
                 nxt[c], modes[c] = (float(p[0]), float(p[1])), how
