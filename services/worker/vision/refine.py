@@ -13,7 +13,6 @@ neighbours (clutter), the click is kept and the span is reported.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,8 +34,10 @@ from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
 LINE_OF = {"O": ("lower", "shoulder"), "P": ("lower", "tip"), "R": ("upper", "tip"), "Q": ("upper", "shoulder")}
+FAINT_LINES = ("tip",)  # the short end that often barely stands out; the long edges mislead when faint
 FAINT_LINE_Z = 12.0  # a boundary found only by summing its profiles must stand this far out
-FAINT_EDGE_PX = 1.5  # one profile's position error on an edge of unit SNR, px (the blur's width)
+FAINT_MAX_RMS_PX = 1.0  # ... its profiles' own peaks scatter about it at most this much
+FAINT_MIN_SNR = 2.1  # ... and it is at least this many noise levels above the background
 TIP_MARGIN_MM = 0.4  # the tip's profiles keep this far from where a curve meets it
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
@@ -49,10 +50,6 @@ CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
 CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
 FACE_SNR = 2.5  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
-FAINT_SNR = 2.5  # ... and anything above this, further in than the chosen edge, vetoes it
-WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
-JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
-GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
 END_MM = 0.15  # next to the shoulder and the tip other edges interfere: carry the lines on
 CURVE_PASSES = 2
 CURVE_ORIENT_MIN = 0.6  # a curve's profile may be this far off its edge's normal (a click 3 px off)
@@ -164,7 +161,7 @@ def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=
     if fit is not None:
         fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
                   and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
-    if fit is None or not fit.ok:
+    if (fit is None or not fit.ok) and name in FAINT_LINES:
         faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
         if faint is not None and faint.spread >= 0.25 * expected * ppm:
             fit = faint
@@ -211,9 +208,13 @@ def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | Non
     ends = apply_h(H, np.array([base[0] + best[0] / ppm * nrm, base[-1] + best[1] / ppm * nrm]))
     d = ends[1] - ends[0]
     nn = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12)
-    rms = float(min(1.0, FAINT_EDGE_PX / max(snr, 1e-6)))  # a profile's position error at that contrast
+    # how well the profiles agree on it: each one's gradient peak within 1.5 px of the line
+    line = (best[0] * (1 - u) + best[1] * u) / ppm
+    near = np.abs(t[None, :] - line[:, None]) <= 1.5 / ppm
+    peak = t[np.argmax(np.where(near, a, -1.0), axis=1)] - line
+    rms = float(1.4826 * np.median(np.abs(peak)) * ppm)
     return LineFit(abc=np.array([nn[0], nn[1], -nn @ ends[0]]), inliers=len(base), candidates=len(base),
-                   rms=rms, spread=float(np.hypot(*d)), ok=rms <= LINE_MAX_RMS_PX * 2)
+                   rms=max(rms, 0.1), spread=float(np.hypot(*d)), ok=rms <= FAINT_MAX_RMS_PX and snr >= FAINT_MIN_SNR)
 
 
 def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float:
@@ -346,14 +347,6 @@ def densify(poly_mm: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
     tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-12)[:, None]
     nrm = np.column_stack([-tan[:, 1], tan[:, 0]])
     return pts, nrm
-
-
-def _rolling_median(v: np.ndarray, r: int) -> np.ndarray:
-    pad = np.pad(v, r, mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * r + 1)
-    with warnings.catch_warnings():  # an all-weak window is NaN on purpose
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(win, axis=1)
 
 
 def _not_wall(off: np.ndarray, wall: np.ndarray, face: float, ppm: float) -> np.ndarray:
@@ -571,23 +564,6 @@ def _resample(v: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
     pts.append(v[-1:])
     seg.append([len(v) - 2])
     return np.concatenate(pts), np.concatenate(seg).astype(int)
-
-
-def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
-    """True on runs of ``mask`` shorter than ``max_len`` (in ``t`` units)."""
-    out = np.zeros_like(mask)
-    i, n = 0, len(mask)
-    while i < n:
-        if mask[i]:
-            j = i
-            while j + 1 < n and mask[j + 1]:
-                j += 1
-            if t[j] - t[i] <= max_len:
-                out[i : j + 1] = True
-            i = j + 1
-        else:
-            i += 1
-    return out
 
 
 def _spans(x: np.ndarray, mask: np.ndarray, min_len: float = 0.0) -> list[tuple[float, float]]:

@@ -1,0 +1,90 @@
+"""How a clicked curve is snapped: its vertices move to carry the edge along their segments."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from services.worker.vision.refine import _solve_banded, _vertices, refine_corners, refine_curve
+from shared.schemas.blank import BlankSpec
+from tests.services.worker.vision.scene import curve_deviation, render
+
+SEED = Path(__file__).resolve().parents[4] / "shared" / "seed" / "blanks.json"
+BLANKS = {b["name"]: BlankSpec.model_validate(b) for b in json.loads(SEED.read_text())}
+SIZE, PPM = (1200, 900), 13.5
+
+
+def _push(sc, name: str, i: int, px: float) -> np.ndarray:
+    """The clicks of curve ``name`` with click ``i`` moved ``px`` along the image's y axis."""
+    clicks = np.array(sc.clicks[name], float)
+    clicks[i, 1] += px
+    return clicks
+
+
+def test_a_click_far_off_the_edge_is_pulled_back_with_its_segments():
+    """One click of an exactly clicked cut edge is 2.5 px off (a 2.5-sigma slip): the refined
+    curve is back on the edge there, well inside what the click alone would give."""
+    blank = BLANKS["KW1"]
+    sc = render(blank, 21, size=SIZE, ppm=PPM, click_sigma=0.0)
+    clicks = _push(sc, "upper", len(sc.clicks["upper"]) // 2, 2.5)
+    raw = curve_deviation(sc.corners, clicks, blank, sc.x, sc.truth["upper"])
+    rc = refine_curve(sc.image, blank, sc.corners, "upper", clicks)
+    ref = curve_deviation(sc.corners, rc.points_px, blank, sc.x, sc.truth["upper"])
+    assert raw > 0.1
+    assert ref < 0.3 * raw and ref < 0.05, (raw, ref)
+
+
+def test_clicks_a_pixel_apart_do_not_make_a_spike():
+    """Two clicks a pixel apart with their noise in opposite directions would zig-zag; they
+    become one vertex and the curve stays on the edge."""
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, 22, size=SIZE, ppm=PPM, click_sigma=0.0)
+    clicks = np.array(sc.clicks["lower"], float)
+    i = len(clicks) // 2
+    twin = clicks[i] + (clicks[i + 1] - clicks[i]) / np.hypot(*(clicks[i + 1] - clicks[i]))  # 1 px on
+    pair = np.array([clicks[i] + [0.0, 1.5], twin + [0.0, -1.5]])
+    clicks = np.vstack([clicks[:i], pair, clicks[i + 1:]])
+    raw = curve_deviation(sc.corners, clicks, blank, sc.x, sc.truth["lower"])
+    rc = refine_curve(sc.image, blank, sc.corners, "lower", clicks)
+    ref = curve_deviation(sc.corners, rc.points_px, blank, sc.x, sc.truth["lower"])
+    assert ref < 0.5 * raw and ref < 0.08, (raw, ref)
+
+
+def test_close_vertices_merge_and_the_ends_stay():
+    v = np.array([[0.0, 0.0], [1.0, 0.0], [1.05, 0.02], [2.0, 0.0], [2.02, 0.0]])
+    out = _vertices(v, merge=0.1)
+    np.testing.assert_allclose(out[0], v[0])
+    np.testing.assert_allclose(out[1], [1.025, 0.01])
+    assert len(out) == 3 and out[-1][0] > 2.0
+
+
+def test_banded_solve_matches_the_dense_one():
+    rng = np.random.default_rng(0)
+    n = 40
+    M = np.zeros((n, n))
+    for _ in range(200):  # sums of 4x4 blocks on the diagonal, as the vertex fit builds them
+        j = 2 * rng.integers(0, n // 2 - 1)
+        a = rng.normal(size=4)
+        M[j:j + 4, j:j + 4] += np.outer(a, a)
+    M += 0.1 * np.eye(n)
+    b = rng.normal(size=n)
+    np.testing.assert_allclose(_solve_banded(M, b), np.linalg.solve(M, b), rtol=1e-8, atol=1e-10)
+
+
+def test_a_faint_blade_still_gives_corners():
+    """A photo whose key barely stands out of the table (under half the usual contrast, more
+    noise): the tip is too faint for its profiles one by one, but the line summed along them is
+    found, so every corner is still an intersection of two lines, closer than the clicks."""
+    blank = BLANKS["KW1"]
+    sc = render(blank, 23, size=SIZE, ppm=PPM)
+    img = sc.image.astype(np.float32)
+    mean = img.mean()
+    rng = np.random.default_rng(5)
+    faint = np.clip(mean + 0.45 * (img - mean) + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    cr = refine_corners(faint, blank, sc.clicked_corners, curves=sc.clicks)
+    assert set(cr.mode.values()) == {"intersection"}
+    err = max(float(np.hypot(*(np.asarray(cr.corners[k]) - sc.corners[k]))) for k in sc.corners)
+    err0 = max(float(np.hypot(*(np.asarray(sc.clicked_corners[k]) - sc.corners[k]))) for k in sc.corners)
+    assert err < 0.6 and err < 0.5 * err0, (err, err0)
