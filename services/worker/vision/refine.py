@@ -4,11 +4,15 @@ Corners are not refined one by one (a corner is where the image is least sure of
 of the blade's four boundary lines is traced along its whole length and fitted as a straight
 line (RANSAC, then weighted total least squares), and the corners are the lines' intersections.
 The long lower edge, the upper edge's uncut runs, the tip and the handle's shoulder give many
-hundreds of edge points each, so the corners land far closer than a click can.
+hundreds of edge points each, so the corners land far closer than a click can. A tip too faint
+for its profiles one by one is found by summing them along candidate lines.
 
-Curves are refined point by point along the clicked polyline's normal in the blade frame of the
-refined corners; where the edge is too weak (glare, low contrast, blur) or jumps away from its
-neighbours (clutter), the click is kept and the span is reported.
+Curves are not refined point by point either: the clicked polyline is right up to the clicks'
+own noise and straight between clicks (a flank, a root; dense clicks where it bends), so its
+vertices are moved, together, to carry the edge found along each segment (a robust fit with
+the clicks' noise as the prior). A spike of clutter, a glint or a shadow beside a few profiles
+is outvoted by the rest of its segment; where a segment has no clear edge its vertices move only
+with their neighbours and the span is reported as weak.
 """
 
 from __future__ import annotations
@@ -46,12 +50,12 @@ LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and w
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
 MAX_PROJECT_MOVE_PX = 2.5  # ... nor a click moved further than this across its one trusted line (2.5 sigma)
-CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
-CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
+CURVE_SEARCH_PX = 4.5  # half-range of a curve profile's search along its segment's normal
+CURVE_STEP_PX = 0.5  # spacing of profiles (and of the refined points) along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
 FACE_SNR = 2.5  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
 END_MM = 0.15  # next to the shoulder and the tip other edges interfere: carry the lines on
-CURVE_PASSES = 2
+CURVE_PASSES = 2  # the second pass looks again along the corrected segments' normals
 CURVE_ORIENT_MIN = 0.6  # a curve's profile may be this far off its edge's normal (a click 3 px off)
 MERGE_PX = 3.0  # clicks closer than this are one vertex
 KINK_CLEAR_PX = 1.5  # no profile this close to a vertex: the blur rounds a kink
