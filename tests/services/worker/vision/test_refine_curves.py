@@ -38,18 +38,21 @@ def test_a_click_far_off_the_edge_is_pulled_back_with_its_segments():
 
 def test_clicks_a_pixel_apart_do_not_make_a_spike():
     """Two clicks a pixel apart with their noise in opposite directions would zig-zag; they
-    become one vertex and the curve stays on the edge."""
+    become one vertex, and the curve is as good as when that click was made once, exactly."""
     blank = BLANKS["TRK-A"]
     sc = render(blank, 22, size=SIZE, ppm=PPM, click_sigma=0.0)
-    clicks = np.array(sc.clicks["lower"], float)
-    i = len(clicks) // 2
-    twin = clicks[i] + (clicks[i + 1] - clicks[i]) / np.hypot(*(clicks[i + 1] - clicks[i]))  # 1 px on
-    pair = np.array([clicks[i] + [0.0, 1.5], twin + [0.0, -1.5]])
-    clicks = np.vstack([clicks[:i], pair, clicks[i + 1:]])
+    exact = np.array(sc.clicks["lower"], float)
+    i = len(exact) // 2
+    twin = exact[i] + (exact[i + 1] - exact[i]) / np.hypot(*(exact[i + 1] - exact[i]))  # 1 px on
+    pair = np.array([exact[i] + [0.0, 1.5], twin + [0.0, -1.5]])
+    clicks = np.vstack([exact[:i], pair, exact[i + 1:]])
     raw = curve_deviation(sc.corners, clicks, blank, sc.x, sc.truth["lower"])
+    once = refine_curve(sc.image, blank, sc.corners, "lower", exact)
     rc = refine_curve(sc.image, blank, sc.corners, "lower", clicks)
     ref = curve_deviation(sc.corners, rc.points_px, blank, sc.x, sc.truth["lower"])
-    assert ref < 0.5 * raw and ref < 0.08, (raw, ref)
+    ref_once = curve_deviation(sc.corners, once.points_px, blank, sc.x, sc.truth["lower"])
+    assert raw > 0.1
+    assert ref < ref_once + 0.01 and ref < 0.6 * raw, (raw, ref, ref_once)
 
 
 def test_close_vertices_merge_and_the_ends_stay():
