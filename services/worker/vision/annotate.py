@@ -209,8 +209,7 @@ def improve_annotations(
     report["confidence"] = conf.overall(values) if values else None
     sig = [c["sigma_px"] if c["sigma_px"] is not None else 1.0 for c in report["corners"].values()] if refine else [1.0]
     report["predicted_max_deviation_mm"] = conf.predicted_max_dev_mm(ref_plan.photo_px_per_mm, sig)
-    report["needs_review"] = (bool(values) and conf.overall(values) < conf.LOW) or (
-        report["predicted_max_deviation_mm"] > conf.REVIEW_TOL_MM)
+    report["needs_review"] = conf.needs_review(values, sig)
     report["seconds"] = round(time.perf_counter() - t0, 4)
     return current, report
 

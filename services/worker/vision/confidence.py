@@ -43,17 +43,34 @@ def curve_confidence(refined_fraction: float, median_snr: float) -> float:
 
 CURVE_FLOOR_PX = 2.2  # the worst point of a well-refined curve, px (development seeds: up to ~2.3 px)
 CORNER_GAIN = 2.0  # a corner's error reaches the far end of the blade about doubled
-REVIEW_TOL_MM = 0.10  # a duplicate should be within this; predicted worse → a person looks
+# The photo confirms the annotations when its worst point is predicted within this many of its
+# own pixels. The tolerance is in the photo's pixels, not mm: the flag says "the photo did not
+# confirm these clicks", judged against what that photo's scale allows (a 2 MP photo is not
+# flagged for being 2 MP; its accuracy in mm is reported beside the flag). A corner on one
+# confirmed line (a click's 1 px along it, 4.2 px predicted) passes, as the development photos
+# show it should (the error along the line barely moves the curves); a corner whose two lines
+# pin it down more loosely than a click does not. Kept clicks flag through their confidence.
+REVIEW_TOL_PX = 4.5
 
 
-def predicted_max_dev_mm(px_per_mm: float, corner_sigmas_px: list[float]) -> float:
-    """Expected worst deviation of the curve (mm) from the photo's scale and the corners' errors.
+def predicted_max_dev_px(corner_sigmas_px: list[float]) -> float:
+    """Expected worst deviation of the curve in photo px, from the corners' errors.
 
-    Resolution bounds what any refinement can promise: at 18 px/mm even 3 px is 0.17 mm.
     ``corner_sigmas_px``: per corner, NaN or the click's sigma where the click was kept.
     """
     worst = max((s for s in corner_sigmas_px if math.isfinite(s)), default=1.0)
-    return round((CURVE_FLOOR_PX + CORNER_GAIN * worst) / max(px_per_mm, 1e-6), 4)
+    return CURVE_FLOOR_PX + CORNER_GAIN * worst
+
+
+def predicted_max_dev_mm(px_per_mm: float, corner_sigmas_px: list[float]) -> float:
+    """The same in mm: resolution bounds what any refinement can promise (at 18 px/mm even 3 px
+    is 0.17 mm)."""
+    return round(predicted_max_dev_px(corner_sigmas_px) / max(px_per_mm, 1e-6), 4)
+
+
+def needs_review(values: list[float], corner_sigmas_px: list[float]) -> bool:
+    """A person looks when any confidence is low or the photo did not pin the corners down."""
+    return (bool(values) and overall(values) < LOW) or predicted_max_dev_px(corner_sigmas_px) > REVIEW_TOL_PX
 
 
 def overall(values: list[float]) -> float:

@@ -22,10 +22,21 @@ def test_a_curve_that_kept_clicks_is_only_as_good_as_a_click():
 
 
 def test_predicted_deviation_follows_the_photo_scale():
-    """At ~45 px/mm a well-refined curve promises ~0.05 mm, at ~18 px/mm more than the
-    review tolerance: no refinement can promise 0.1 mm from 2 MP of a key."""
+    """At ~45 px/mm a well-refined curve promises ~0.05 mm, at ~18 px/mm ~0.13 mm: the same
+    few pixels of the photo."""
     sharp = conf.predicted_max_dev_mm(45.0, [0.1, 0.1, 0.1, 0.1])
     small = conf.predicted_max_dev_mm(18.0, [0.1, 0.1, 0.1, 0.1])
-    assert 0.04 < sharp < 0.06 and sharp < conf.REVIEW_TOL_MM
-    assert small > conf.REVIEW_TOL_MM
+    assert 0.04 < sharp < 0.06 and 0.12 < small < 0.15
     assert conf.predicted_max_dev_mm(45.0, [1.0, 0.1, 0.1, 0.1]) > sharp  # a click kept or projected
+
+
+def test_review_is_judged_in_the_photos_pixels():
+    """A small photo whose corners the lines pinned down is not flagged for its scale (nor for
+    a corner on one confirmed line); a corner the photo pinned down worse than a click is
+    flagged at any scale, and so is any low confidence (a kept click)."""
+    pinned, projected, loose = [0.1, 0.2, 0.1, 0.15], [0.1, 1.0, 0.1, 0.15], [0.1, 1.5, 0.1, 0.15]
+    assert not conf.needs_review([0.9, 0.95], pinned)
+    assert not conf.needs_review([0.9, conf.PROJECTED], projected)
+    assert conf.needs_review([0.9, 0.95], loose)
+    assert conf.needs_review([0.9, conf.KEPT_CLICK], pinned)
+    assert conf.predicted_max_dev_px(projected) <= conf.REVIEW_TOL_PX < conf.predicted_max_dev_px(loose)
