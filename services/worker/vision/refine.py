@@ -517,6 +517,7 @@ def snap_polyline(
     if not np.isfinite(resid).any():  # nothing to go by: the clicks as they were
         pts, _ = densify(np.asarray(poly_mm, float), CURVE_STEP_PX / ppm)
         return pts, np.ones(len(pts), bool), np.zeros(len(pts)), 0.0
+    vv = _hold_unsupported(v, vv, seg, par, nrm, np.isfinite(resid), inside)
     vv = _extend_ends(vv, length)
     # support per segment: the share of its profiles with an edge on the fitted line
     hit = np.isfinite(resid)
@@ -535,6 +536,39 @@ def snap_polyline(
     s = mean_snr[pseg]
     med = float(np.median(s[~weak])) if (~weak).any() else float(np.median(np.nan_to_num(snr[:, 0])))
     return pts, weak, s, med
+
+
+
+
+def _hold_unsupported(v, vv, seg, par, nrm, hit, inside):
+    """Vertices next to a segment with no edge evidence, moved only as far as their other
+    segment's last profile with evidence says (no extrapolation past the data).
+
+    Such a vertex is fixed by one segment's fitted line carried to its end, where the line's
+    slope error and the blur of the kink weigh most (development photos: 2-3.5 px spikes at a
+    vertex between a flank with a glint and a short unseen root)."""
+    k = len(v)
+    nseg = k - 1
+    cnt = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
+    tot = np.bincount(seg, weights=inside.astype(float), minlength=nseg)
+    bare = (cnt == 0) & (tot > 0)
+    d = vv - v
+    out = vv.copy()
+    for j in range(k):
+        left, right = j - 1, j  # segments before and after vertex j
+        for own, other, first in ((right, left, True), (left, right, False)):
+            if not (0 <= own < nseg and 0 <= other < nseg and bare[other] and cnt[own] > 0):
+                continue
+            idx = np.nonzero((seg == own) & hit)[0]
+            i = idx[np.argmin(par[idx])] if first else idx[np.argmax(par[idx])]
+            n = nrm[i]
+            u = par[i]
+            a, b = (j, j + 1) if first else (j - 1, j)
+            at_data = n @ ((1 - u) * d[a] + u * d[b])
+            at_vertex = n @ d[j]
+            if abs(at_vertex) > abs(at_data):  # only ever hold back, never push further
+                out[j] = vv[j] + (at_data - at_vertex) * n
+    return out
 
 
 def _fill_nan(v: np.ndarray) -> np.ndarray:

@@ -7,7 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from services.worker.vision.refine import _solve_banded, _vertices, refine_corners, refine_curve
+from services.worker.vision.refine import (
+    _hold_unsupported,
+    _solve_banded,
+    _vertices,
+    refine_corners,
+    refine_curve,
+)
 from shared.schemas.blank import BlankSpec
 from tests.services.worker.vision.scene import curve_deviation, render
 
@@ -91,3 +97,20 @@ def test_a_faint_blade_still_gives_corners():
     err = max(float(np.hypot(*(np.asarray(cr.corners[k]) - sc.corners[k]))) for k in sc.corners)
     err0 = max(float(np.hypot(*(np.asarray(sc.clicked_corners[k]) - sc.corners[k]))) for k in sc.corners)
     assert err < 0.6 and err < 0.5 * err0, (err, err0)
+
+
+def test_a_vertex_beside_an_unseen_segment_is_not_extrapolated():
+    """Three vertices; the first segment saw its edge (its model rises from 0 to 1 px up to
+    its last profile at u = 0.8, so the line carried on says 1.25 px at the vertex), the second
+    saw nothing: the shared vertex is held at what the last profile with evidence says."""
+    v = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    d = np.array([[0.0, 0.0], [0.0, 1.25], [0.0, 0.0]])
+    par = np.array([0.2, 0.5, 0.8, 0.2, 0.5, 0.8])
+    seg = np.array([0, 0, 0, 1, 1, 1])
+    nrm = np.tile([0.0, 1.0], (6, 1))
+    hit = np.array([True, True, True, False, False, False])
+    held = _hold_unsupported(v, v + d, seg, par, nrm, hit, np.ones(6, bool))
+    assert np.allclose(held[1], [1.0, 1.0]) and np.allclose(held[[0, 2]], v[[0, 2]])
+    # with evidence on both sides nothing changes
+    kept = _hold_unsupported(v, v + d, seg, par, nrm, np.ones(6, bool), np.ones(6, bool))
+    assert np.allclose(kept, v + d)
