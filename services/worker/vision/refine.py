@@ -4,25 +4,31 @@ Corners are not refined one by one (a corner is where the image is least sure of
 of the blade's four boundary lines is traced along its whole length and fitted as a straight
 line (RANSAC, then weighted total least squares), and the corners are the lines' intersections.
 The long lower edge, the upper edge's uncut runs, the tip and the handle's shoulder give many
-hundreds of edge points each, so the corners land far closer than a click can.
+hundreds of edge points each, so the corners land far closer than a click can. A tip too faint
+for its profiles one by one is found by summing them along candidate lines.
 
-Curves are refined point by point along the clicked polyline's normal in the blade frame of the
-refined corners; where the edge is too weak (glare, low contrast, blur) or jumps away from its
-neighbours (clutter), the click is kept and the span is reported.
+Curves are not refined point by point either: the clicked polyline is right up to the clicks'
+own noise and straight between clicks (a flank, a root; dense clicks where it bends), so its
+vertices are moved, together, to carry the edge found along each segment (a robust fit with
+the clicks' noise as the prior). A spike of clutter, a glint or a shadow beside a few profiles
+is outvoted by the rest of its segment; where a segment has no clear edge its vertices move only
+with their neighbours and the span is reported as weak.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from services.worker.vision.edges import (
+    SATURATED,
     LineFit,
     apply_h,
     find_edges,
     fit_line,
+    gradient_profiles,
     homography,
     intersect,
     to_gray,
@@ -32,21 +38,33 @@ from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
 LINE_OF = {"O": ("lower", "shoulder"), "P": ("lower", "tip"), "R": ("upper", "tip"), "Q": ("upper", "shoulder")}
+FAINT_LINES = ("tip",)  # the short end that often barely stands out; the long edges mislead when faint
+FAINT_LINE_Z = 12.0  # a boundary found only by summing its profiles must stand this far out
+FAINT_MAX_RMS_PX = 1.0  # ... its profiles' own peaks scatter about it at most this much
+FAINT_MIN_SNR = 2.1  # ... and it is at least this many noise levels above the background
+TIP_MARGIN_MM = 0.4  # the tip's profiles keep this far from where a curve meets it
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
 LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
+CURVE_CLICK_SIGMA_PX = 1.5  # ... as the prior of a curve's vertices (people rarely click better; weaker lets the photo fix a 2-3 sigma click)
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
-CURVE_SEARCH_PX = 4.5  # half-range of a curve point's search along its normal
-CURVE_STEP_PX = 0.5  # spacing of refined points along a curve
+MAX_PROJECT_MOVE_PX = 2.5  # ... nor a click moved further than this across its one trusted line (2.5 sigma)
+CURVE_SEARCH_PX = 4.5  # half-range of a curve profile's search along its segment's normal
+CURVE_STEP_PX = 0.5  # spacing of profiles (and of the refined points) along a curve
 WEAK_SNR = 5.0  # an edge weaker than this many noise levels is not an edge
-FACE_SNR = 4.0  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
-FAINT_SNR = 2.5  # ... and anything above this, further in than the chosen edge, vetoes it
-WEAK_REL = 0.25  # ... nor one weaker than this fraction of the curve's typical edge
-JUMP_PX = 2.0  # a point this far from its neighbours' median offset is clutter
-GAP_BRIDGE_MM = 0.8  # weak runs up to this long are bridged from their neighbours
-END_MM = 0.3  # next to the shoulder and the tip other edges interfere: carry the offset on
+FACE_SNR = 2.5  # a curve's face edge may be faint beside its wall: accept it from here, if consistent
+END_MM = 0.15  # next to the shoulder and the tip other edges interfere: carry the lines on
+CURVE_PASSES = 2  # the second pass looks again along the corrected segments' normals
+CURVE_ORIENT_MIN = 0.6  # a curve's profile may be this far off its edge's normal (a click 3 px off)
+MERGE_PX = 3.0  # clicks closer than this are one vertex
+KINK_CLEAR_PX = 1.5  # no profile this close to a vertex: the blur rounds a kink
+EDGE_SIGMA_PX = 0.35  # an edge's position on one profile, px (blur, noise, JPEG)
+SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flank
+FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
+MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
+CLEAR_SNR = 5.0  # ... and one whose edge is fainter than this on average
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -101,8 +119,12 @@ class CornerRefinement:
 FACE_SIDE = {"lower": +1.0, "upper": -1.0, "tip": -1.0, "shoulder": -1.0}
 
 
-def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge."""
+def _line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge.
+
+    ``tip_face``: the (y0, y1) mm bands where the face reaches the tip (from the clicked
+    curves): elsewhere the tip's profiles would see a cut's edge or a groove's floor.
+    """
     L, w = blank.length, blank.width
     if name in ("lower", "upper"):
         xs = np.arange(0.3, L - 0.3, ds)
@@ -110,7 +132,9 @@ def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, 
         return np.column_stack([xs, np.full_like(xs, y)]), np.array([0.0, 1.0]), L
     if name == "tip":
         ys = np.arange(0.1 * w, 0.9 * w, ds)
-        return np.column_stack([np.full_like(ys, L), ys]), np.array([1.0, 0.0]), w
+        if tip_face is not None:
+            ys = ys[np.any([(ys >= a) & (ys <= b) for a, b in tip_face], axis=0)] if tip_face else ys[:0]
+        return np.column_stack([np.full_like(ys, L), ys]), np.array([1.0, 0.0]), (len(ys) * ds if tip_face is not None else w)
     # shoulder: only where the handle stands proud of the blade, near the blade
     over = (blank.handle.width - w) / 2
     if over < 0.6:
@@ -122,10 +146,10 @@ def _line_profiles(blank: BlankSpec, name: str, ds: float) -> tuple[np.ndarray, 
     return np.column_stack([np.zeros_like(ys), ys]), np.array([1.0, 0.0]), 2 * (reach - 0.3)
 
 
-def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[LineFit | None, float | None]:
+def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None) -> tuple[LineFit | None, float | None]:
     """Fit one boundary line; also returns the gradient noise measured (for the next pass)."""
     ds = 2.0 / ppm  # a profile every 2 px
-    base, nrm, expected = _line_profiles(blank, name, ds)
+    base, nrm, expected = _line_profiles(blank, name, ds, tip_face)
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
@@ -142,7 +166,60 @@ def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None) -> tuple[
     if fit is not None:
         fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
                   and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
+    if (fit is None or not fit.ok) and name in FAINT_LINES:
+        faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
+        if faint is not None and faint.spread >= 0.25 * expected * ppm:
+            fit = faint
     return fit, hits.noise
+
+
+def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | None:
+    """The straight edge along a boundary when no single profile sees it clearly (low contrast
+    against the table, heavy blur): the line, over all profiles at once, along which the
+    gradient is strongest (either polarity, so a face brighter than the table in one place and
+    darker in another still counts). The sum over a hundred profiles lifts an edge of 2-3 noise
+    levels per profile well clear of the noise. None when even the sum does not stand out.
+    """
+    normals = np.tile(nrm, (len(base), 1))
+    t, prof, g, noise = gradient_profiles(gray, H, base, normals, search_px / ppm, 0.5 / ppm)
+    a = np.abs(g)
+    sat = prof >= SATURATED
+    a[sat | np.roll(sat, 2, axis=1) | np.roll(sat, -2, axis=1)] = 0.0
+    a[~_not_wall(np.broadcast_to(t, a.shape), wall, face, ppm)] = 0.0
+    bg = float(np.median(a))
+    along = (base - base[0]) @ np.array([-nrm[1], nrm[0]])
+    u = along / along[-1] if abs(along[-1]) > 1e-9 else np.zeros(len(base))
+    step = t[1] - t[0]
+    reach = search_px - 1.5
+    rows = np.arange(len(base))[:, None]
+
+    def score(A, B):
+        o = (A[None, :] * (1 - u)[:, None] + B[None, :] * u[:, None]) / ppm
+        f = np.clip((o - t[0]) / step, 0, len(t) - 1.001)
+        i0 = f.astype(int)
+        w = f - i0
+        return ((1 - w) * a[rows, i0] + w * a[rows, i0 + 1]).mean(axis=0)
+
+    best = (0.0, 0.0)
+    for grid in (np.arange(-reach, reach + 1e-9, 0.5), np.arange(-0.5, 0.5 + 1e-9, 0.1)):
+        A, B = np.meshgrid(best[0] + grid, best[1] + grid, indexing="ij")
+        sc = score(A.ravel(), B.ravel())
+        k = int(np.argmax(sc))
+        best, top = (float(A.ravel()[k]), float(B.ravel()[k])), float(sc[k])
+    snr = (top - bg) / noise
+    z = snr * np.sqrt(len(base))  # profiles 2 px apart: about independent
+    if z < FAINT_LINE_Z or max(abs(best[0]), abs(best[1])) >= reach:
+        return None
+    ends = apply_h(H, np.array([base[0] + best[0] / ppm * nrm, base[-1] + best[1] / ppm * nrm]))
+    d = ends[1] - ends[0]
+    nn = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12)
+    # how well the profiles agree on it: each one's gradient peak within 1.5 px of the line
+    line = (best[0] * (1 - u) + best[1] * u) / ppm
+    near = np.abs(t[None, :] - line[:, None]) <= 1.5 / ppm
+    peak = t[np.argmax(np.where(near, a, -1.0), axis=1)] - line
+    rms = float(1.4826 * np.median(np.abs(peak)) * ppm)
+    return LineFit(abc=np.array([nn[0], nn[1], -nn @ ends[0]]), inliers=len(base), candidates=len(base),
+                   rms=max(rms, 0.1), spread=float(np.hypot(*d)), ok=rms <= FAINT_MAX_RMS_PX and snr >= FAINT_MIN_SNR)
 
 
 def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float:
@@ -151,10 +228,34 @@ def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float
     return float(fit.rms * np.sqrt(1.0 / n + 12.0 * (pts_mu_dist / spread) ** 2 / n))
 
 
+def _tip_face(blank: BlankSpec, H: np.ndarray, curves: dict | None) -> list[tuple[float, float]] | None:
+    """The bands of y (mm) where the face reaches the tip, from the clicked curves (px), with a
+    margin for the clicks' noise and the blur; None without curves (the whole tip is searched)."""
+    if not curves or any(curves.get(n) is None or len(curves[n]) < 2 for n in blank.cut.curves):
+        return None
+    inv = np.linalg.inv(H)
+    at = {}
+    for n in blank.cut.curves:
+        mm = apply_h(inv, np.asarray(curves[n], float))
+        mm = mm[np.argsort(mm[:, 0])]
+        at[n] = float(np.interp(blank.length, mm[:, 0], mm[:, 1]))
+    m, w = TIP_MARGIN_MM, blank.width
+    if blank.cut is Cut.track:
+        bands = [(0.0, at["lower"] - m), (at["upper"] + m, w)]
+    elif blank.cut is Cut.double_edge:
+        bands = [(at["lower"] + m, at["upper"] - m)]
+    else:
+        bands = [(0.0, at["upper"] - m)]
+    return [(a, b) for a, b in bands if b - a > m]
+
+
 def refine_corners(
-    image: np.ndarray, blank: BlankSpec, corners: dict, *, seed: int = 0
+    image: np.ndarray, blank: BlankSpec, corners: dict, *, seed: int = 0, curves: dict | None = None
 ) -> CornerRefinement:
-    """Refine the four clicked corners (px) to the intersections of the blade's edge lines."""
+    """Refine the four clicked corners (px) to the intersections of the blade's edge lines.
+
+    ``curves`` (the clicked curves, px, by name) tell where the face reaches the tip; without
+    them the whole tip is searched."""
     gray = to_gray(image)
     clicked = {n: (float(corners[n][0]), float(corners[n][1])) for n in CORNER_NAMES}
     current = dict(clicked)
@@ -166,7 +267,8 @@ def refine_corners(
         H = homography(blade_frame(blank), corners_array(current))
         ppm = px_per_mm(H, blank)
         for name in noise:
-            fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name])
+            face = _tip_face(blank, H, curves) if name == "tip" else None
+            fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face)
         nxt = {}
         for c in CORNER_NAMES:
             lines = [fits[n] for n in LINE_OF[c]]
@@ -178,7 +280,8 @@ def refine_corners(
             elif len(good) == 1:  # on the one trusted line, at the click's position along it
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
-            if p is None or np.hypot(*(p - click)) > MAX_CORNER_MOVE_PX:
+            limit = MAX_CORNER_MOVE_PX if how == "intersection" else MAX_PROJECT_MOVE_PX
+            if p is None or np.hypot(*(p - click)) > limit:
                 nxt[c], modes[c] = clicked[c], "click"
             else:
                 nxt[c], modes[c] = (float(p[0]), float(p[1])), how
@@ -251,14 +354,6 @@ def densify(poly_mm: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
     return pts, nrm
 
 
-def _rolling_median(v: np.ndarray, r: int) -> np.ndarray:
-    pad = np.pad(v, r, mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * r + 1)
-    with warnings.catch_warnings():  # an all-weak window is NaN on purpose
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(win, axis=1)
-
-
 def _not_wall(off: np.ndarray, wall: np.ndarray, face: float, ppm: float) -> np.ndarray:
     """(n, k) True where a candidate offset (n, k) mm is not out at the visible wall's far edge.
 
@@ -282,82 +377,232 @@ def face_side(blank: BlankSpec, name: str) -> float:
     return -1.0 if name == "upper" else +1.0
 
 
+def _vertices(poly_mm: np.ndarray, merge: float = 0.0) -> np.ndarray:
+    """The polyline's vertices, with consecutive ones closer than ``merge`` mm replaced by their
+    mean: two clicks a pixel or two apart say nothing about the direction between them (the
+    clicks' noise does), and a segment that short has no profiles to correct it."""
+    v = [np.asarray(p, float) for p in poly_mm]
+    groups = [[v[0]]] if v else []
+    for p in v[1:]:
+        if np.hypot(*(p - np.mean(groups[-1], axis=0))) <= max(merge, 1e-9):
+            groups[-1].append(p)
+        else:
+            groups.append([p])
+    out = np.array([np.mean(g, axis=0) for g in groups]) if groups else np.zeros((0, 2))
+    # the curve's own ends stay where they were clicked
+    if len(groups) > 1 and len(v) > 1:
+        if len(groups[0]) > 1:
+            out = np.vstack([v[0], out[1:]]) if np.hypot(*(v[0] - out[1])) > max(merge, 1e-9) else out
+        if len(groups[-1]) > 1:
+            out = np.vstack([out[:-1], v[-1]]) if np.hypot(*(v[-1] - out[-2])) > max(merge, 1e-9) else out
+    return out
+
+
+def _segment_samples(v: np.ndarray, ds: float, clear: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample points every ``ds`` mm along each segment of ``v`` (k, 2), ``clear`` mm (at most a
+    quarter of the segment) short of its ends, where the blur rounds a kink.
+
+    Returns points (n, 2), the segment's unit normal (+y side) per point (n, 2), the segment index
+    (n,) and the parameter along it (n,) in (0, 1).
+    """
+    pts, nrm, seg, par = [], [], [], []
+    for j in range(len(v) - 1):
+        d = v[j + 1] - v[j]
+        L = float(np.hypot(*d))
+        c = min(clear, 0.25 * L)
+        s = np.arange(c, L - c + 1e-12, ds) if L - 2 * c > 0 else np.array([L / 2])
+        u = s / L
+        pts.append(v[j] + u[:, None] * d)
+        n = np.array([-d[1], d[0]]) / L
+        nrm.append(np.tile(n, (len(u), 1)))
+        seg.append(np.full(len(u), j))
+        par.append(u)
+    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(seg), np.concatenate(par)
+
+
+def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GATES_PX, moved=None):
+    """Per-vertex corrections (k, 2) mm of a polyline from candidate edges along its segments.
+
+    The clicked polyline is right up to the clicks' own noise; between two clicks the edge is
+    straight (a flank, a root) or gently curved where the clicks are dense. So the edge is
+    modelled as the same polyline with every vertex moved: each profile votes, through its
+    segment's two vertices, for the candidate nearest the current model (Tukey-weighted by its
+    distance, capped SNR-weighted), and a Gaussian prior of the clicks' sigma keeps every vertex
+    where the photo says nothing (and the along-line component on straight runs). A spike, a
+    shadow beside a few profiles or a gap cannot bend the line: the rest of the segment outvotes it.
+    Returns the corrections, the (n,) residual (px) of each profile's chosen candidate (NaN
+    where none is within the last gate) and its SNR (0 where none). ``moved`` (k, 2) mm: how
+    far the vertices already are from their clicks (the prior stays centred on the clicks).
+    """
+    n = len(seg)
+    offp = off * ppm  # px
+    # model offset of profile i: nrm_i . ((1 - u) d_j + u d_{j+1}), over columns [dx_j, dy_j]:
+    # each profile touches four unknowns, so the normal equations are built from 4x4 blocks
+    coef = np.column_stack([(1 - par) * nrm[:, 0], (1 - par) * nrm[:, 1], par * nrm[:, 0], par * nrm[:, 1]])
+    cols = 2 * seg[:, None] + np.arange(4)[None, :]
+    rows = np.arange(n)
+    prior = (EDGE_SIGMA_PX / CURVE_CLICK_SIGMA_PX) ** 2 * np.eye(2 * k)
+    wsnr = (np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP) ** 2  # position variance ~ 1 / SNR^2
+    d0 = np.zeros(2 * k) if moved is None else np.asarray(moved, float).reshape(-1) * ppm
+    d = np.zeros(2 * k)  # px
+    resid = np.full(n, np.nan)
+    cand = np.where(usable, offp, np.nan)
+    def model_of(d):
+        return (coef * d[cols]).sum(axis=1)
+
+    for gate in gates:
+        for _ in range(2):
+            model = model_of(d)
+            dist = np.abs(np.nan_to_num(cand, nan=np.inf) - model[:, None])
+            j = np.argmin(dist, axis=1)
+            r = cand[rows, j] - model
+            ok = np.isfinite(r) & (np.abs(np.nan_to_num(r, nan=np.inf)) < gate)
+            # a segment moves its vertices only when most of its profiles agree on the edge
+            share = np.bincount(seg, weights=ok, minlength=k - 1) / np.maximum(np.bincount(seg, weights=inside, minlength=k - 1), 1)
+            ok &= share[seg] >= MIN_SUPPORT
+            w = np.where(ok, wsnr[rows, j] * (1 - (np.nan_to_num(r) / gate) ** 2) ** 2, 0.0)
+            M = prior.copy()
+            np.add.at(M, (cols[:, :, None], cols[:, None, :]), w[:, None, None] * coef[:, :, None] * coef[:, None, :])
+            rhs = np.bincount(cols.ravel(), weights=(w * np.where(ok, cand[rows, j], 0.0))[:, None].repeat(4, 1).ravel() * coef.ravel(),
+                              minlength=2 * k) - prior @ d0
+            d = _solve_banded(M, rhs)
+        resid = np.where(ok, cand[rows, j] - model_of(d), np.nan)
+    return d.reshape(k, 2) / ppm, resid, np.where(ok, snr[rows, j], 0.0)
+
+
+def _solve_banded(M: np.ndarray, rhs: np.ndarray, half: int = 3) -> np.ndarray:
+    """Solve ``M d = rhs`` for the symmetric positive definite ``M`` whose entries vanish beyond
+    ``half`` off the diagonal (a vertex only meets its neighbours), in O(n)."""
+    n = len(M)
+    ab = np.zeros((half + 1, n))
+    for k in range(half + 1):
+        ab[half - k, k:] = np.diagonal(M, k)
+    return solveh_banded(ab, rhs)
+
+
 def snap_polyline(
     gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
     search_px: float | None = None, length: float | None = None,
     size: tuple[int, int] | None = None, wall_depth: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Snap a polyline (n, 2) mm to its face edge along the normals (``face``: see face_side).
+    """Snap a polyline (n, 2) mm, ordered by x, to its face edge (``face``: see face_side).
 
-    Within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere:
-    there the offset from the polyline of the nearest snapped point is carried on.
+    Its vertices are moved (``_fit_vertices``) to fit the edge found along its segments' normals;
+    within ``END_MM`` of the shoulder (x = 0) and the tip (x = ``length``) other edges interfere,
+    so no profile is taken there and the end segments' lines are carried on.
     With the photo's ``size`` (w, h) px and the wall's depth (mm), candidates beyond half the
     predicted width of the visible wall (``walls.wall_offsets``) are not the face edge.
-    Returns the snapped points (m, 2) mm, a weak mask (m,), the SNR (m,), and the median SNR.
+    Returns the snapped polyline densely (m, 2) mm, a weak mask (m,) (no support nearby: the
+    clicked polyline, moved only with its neighbours), the SNR (m,), and the median SNR.
     """
     search_px = CURVE_SEARCH_PX if search_px is None else search_px
-    base, nrm = densify(poly_mm, CURVE_STEP_PX / ppm)
-    inside = base[:, 0] >= END_MM
-    if length is not None:
-        inside &= base[:, 0] <= length - END_MM
-    hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=4)
-    off, st = hits.offset.copy(), hits.strength.copy()
-    snr = st / hits.noise
-    fm_off, fm_st = hits.facemost(face, FACE_SNR * hits.noise)
-    if size is not None and wall_depth > 0:
-        wall_ok = _not_wall(fm_off[:, None], wall_offsets(H, size, wall_depth, base, nrm), face, ppm)[:, 0]
-        fm_st = np.where(wall_ok, fm_st, 0.0)
-    best = np.nan_to_num(fm_off)
-    strong = fm_st >= FACE_SNR * hits.noise
-    typical = float(np.median(fm_st[strong])) if strong.any() else 0.0
-    inner = np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not a window-edge artefact
-    usable = (snr >= FACE_SNR) & (st >= WEAK_REL * typical) & np.isfinite(off) & inner
-    # A faint edge further towards the face than a strong one means the strong one is a wall or
-    # a shadow seen through a notch: then the face edge is too weak here to say, not the strong one.
-    faint_off, _ = hits.facemost(face, FAINT_SNR * hits.noise, rel=0.0)
-    outward = -face * (np.nan_to_num(off) - np.nan_to_num(faint_off)[:, None])
-    usable &= outward <= 1.0 / ppm
-    if size is not None and wall_depth > 0:
-        usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
-    # Continuity: among usable candidates, take the one closest to the neighbours' consensus.
-    r = 12  # samples either side (6 px): long enough to outvote clutter, short enough to bend
-    cons = _rolling_median(np.where(strong, best, np.nan), r)
-    cons = np.where(np.isfinite(cons), cons, 0.0)
-    dist = np.where(usable, np.abs(np.nan_to_num(off) - cons[:, None]), np.inf)
-    pick = np.argmin(dist, axis=1)
-    rows = np.arange(len(base))
-    chosen = off[rows, pick]
-    ok = np.isfinite(dist[rows, pick]) & (dist[rows, pick] <= JUMP_PX / ppm) & inside
-    final = np.where(ok, np.nan_to_num(chosen), 0.0)
-    # Short gaps (a glint, the blur where the curve meets the handle) are bridged by
-    # interpolating the neighbours' offsets from the polyline, which keeps the polyline's kinks;
-    # long gaps keep the clicks.
-    t_along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(base, axis=0).T))])
-    bridged = ~ok & (_short_gaps(~ok, t_along, GAP_BRIDGE_MM) | ~inside)
-    if ok.sum() >= 2 and bridged.any():
-        final[bridged] = np.interp(t_along[bridged], t_along[ok], final[ok])
-        ok = ok | bridged
-    pts = base + final[:, None] * nrm
-    s = np.where(ok, snr[rows, pick], snr[:, 0])
-    med = float(np.median(s[ok] if ok.any() else snr[:, 0]))
-    return pts, ~ok, s, med
+    v = _vertices(np.asarray(poly_mm, float), MERGE_PX / ppm)
+    if len(v) < 2:
+        return v, np.ones(len(v), bool), np.zeros(len(v)), 0.0
+    vv = v.copy()
+    for _ in range(CURVE_PASSES):  # the second pass searches along the corrected segments' normals
+        base, nrm, seg, par = _segment_samples(vv, CURVE_STEP_PX / ppm, KINK_CLEAR_PX / ppm)
+        inside = base[:, 0] >= END_MM
+        if length is not None:
+            inside &= base[:, 0] <= length - END_MM
+        hits = find_edges(gray, H, base, nrm, search_px / ppm, 0.5 / ppm, k=4, orient_min=CURVE_ORIENT_MIN)
+        off, st = hits.offset, hits.strength
+        snr = st / hits.noise
+        usable = (snr >= FACE_SNR) & np.isfinite(off) & inside[:, None]
+        usable &= np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not the window's rim
+        if size is not None and wall_depth > 0:
+            usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
+        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v)
+        vv = vv + corr
+    if not np.isfinite(resid).any():  # nothing to go by: the clicks as they were
+        pts, _ = densify(np.asarray(poly_mm, float), CURVE_STEP_PX / ppm)
+        return pts, np.ones(len(pts), bool), np.zeros(len(pts)), 0.0
+    vv = _hold_unsupported(v, vv, seg, par, nrm, np.isfinite(resid), inside)
+    vv = _extend_ends(vv, length)
+    # support per segment: the share of its profiles with an edge on the fitted line
+    hit = np.isfinite(resid)
+    nseg = len(v) - 1
+    cnt = np.bincount(seg, weights=inside.astype(float), minlength=nseg)
+    good = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
+    share = np.where(cnt > 0, good / np.maximum(cnt, 1), np.nan)
+    seg_snr = np.bincount(seg, weights=chosen_snr, minlength=nseg)
+    mean_snr = seg_snr / np.maximum(good, 1)
+    pts, pseg = _resample(vv, CURVE_STEP_PX / ppm)
+    # weak: too few of its profiles on the line, or an edge too faint to be sure it is the face's
+    # (the line is still followed, but the curve there is only about as good as the clicks);
+    # a segment entirely within the ends' zones takes its neighbours' verdict
+    clear = np.where(np.isfinite(share), ((share >= MIN_SUPPORT) & (mean_snr >= CLEAR_SNR)).astype(float), np.nan)
+    weak = _fill_nan(clear)[pseg] < 0.5
+    s = mean_snr[pseg]
+    med = float(np.median(s[~weak])) if (~weak).any() else float(np.median(np.nan_to_num(snr[:, 0])))
+    return pts, weak, s, med
 
 
-def _short_gaps(mask: np.ndarray, t: np.ndarray, max_len: float) -> np.ndarray:
-    """True on runs of ``mask`` shorter than ``max_len`` (in ``t`` units)."""
-    out = np.zeros_like(mask)
-    i, n = 0, len(mask)
-    while i < n:
-        if mask[i]:
-            j = i
-            while j + 1 < n and mask[j + 1]:
-                j += 1
-            if t[j] - t[i] <= max_len:
-                out[i : j + 1] = True
-            i = j + 1
-        else:
-            i += 1
+
+
+def _hold_unsupported(v, vv, seg, par, nrm, hit, inside):
+    """Vertices next to a segment with no edge evidence, moved only as far as their other
+    segment's last profile with evidence says (no extrapolation past the data).
+
+    Such a vertex is fixed by one segment's fitted line carried to its end, where the line's
+    slope error and the blur of the kink weigh most (development photos: 2-3.5 px spikes at a
+    vertex between a flank with a glint and a short unseen root)."""
+    k = len(v)
+    nseg = k - 1
+    cnt = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
+    tot = np.bincount(seg, weights=inside.astype(float), minlength=nseg)
+    bare = (cnt == 0) & (tot > 0)
+    d = vv - v
+    out = vv.copy()
+    for j in range(k):
+        left, right = j - 1, j  # segments before and after vertex j
+        for own, other, first in ((right, left, True), (left, right, False)):
+            if not (0 <= own < nseg and 0 <= other < nseg and bare[other] and cnt[own] > 0):
+                continue
+            idx = np.nonzero((seg == own) & hit)[0]
+            i = idx[np.argmin(par[idx])] if first else idx[np.argmax(par[idx])]
+            n = nrm[i]
+            u = par[i]
+            a, b = (j, j + 1) if first else (j - 1, j)
+            at_data = n @ ((1 - u) * d[a] + u * d[b])
+            at_vertex = n @ d[j]
+            if abs(at_vertex) > abs(at_data):  # only ever hold back, never push further
+                out[j] = vv[j] + (at_data - at_vertex) * n
     return out
+
+
+def _fill_nan(v: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(v)
+    if not ok.any():
+        return np.zeros_like(v)
+    i = np.arange(len(v))
+    return np.interp(i, i[ok], v[ok])
+
+
+def _extend_ends(v: np.ndarray, length: float | None) -> np.ndarray:
+    """Slide the end vertices along their segments to x = 0 and x = ``length`` (the curve runs
+    from the shoulder to the tip; a click's error along a shallow end segment is only noise)."""
+    v = v.copy()
+    for end, nb, x_end in ((0, 1, 0.0), (-1, -2, length)):
+        if x_end is None:
+            continue
+        d = v[end] - v[nb]
+        if abs(d[0]) > 1e-9 and abs(d[1] / d[0]) < 1.0:
+            v[end] = v[nb] + d * (x_end - v[nb][0]) / d[0]
+    return v
+
+
+def _resample(v: np.ndarray, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``ds`` mm along the polyline ``v`` (vertices included), and their segment."""
+    pts, seg = [], []
+    for j in range(len(v) - 1):
+        L = float(np.hypot(*(v[j + 1] - v[j])))
+        u = np.arange(0.0, 1.0, ds / L) if L > ds else np.array([0.0])
+        pts.append(v[j] + u[:, None] * (v[j + 1] - v[j]))
+        seg.append(np.full(len(u), j))
+    pts.append(v[-1:])
+    seg.append([len(v) - 2])
+    return np.concatenate(pts), np.concatenate(seg).astype(int)
 
 
 def _spans(x: np.ndarray, mask: np.ndarray, min_len: float = 0.0) -> list[tuple[float, float]]:
