@@ -270,7 +270,7 @@ def run_story(http, args, annotations: str, submitter: str, operator: str, serve
 def review_reason(review: dict) -> str:
     """Why a job waits for a person, from its ``review`` block: what scored low, what the photo
     allows."""
-    from services.worker.vision.confidence import LOW, REVIEW_TOL_MM
+    from services.worker.vision.confidence import LOW
 
     low = [f"{kind[:-1]} {name} {v:.2f}" for kind in ("corners", "curves")
            for name, v in (review.get(kind) or {}).items() if v < LOW]
@@ -278,8 +278,8 @@ def review_reason(review: dict) -> str:
     if low:
         parts.append(f"below {LOW:g}: {', '.join(low)}")
     dev = review.get("predicted_max_deviation_mm")
-    if dev is not None and dev > REVIEW_TOL_MM:
-        parts.append(f"predicted deviation {dev:.3f} mm > {REVIEW_TOL_MM:g} mm")
+    if dev is not None:
+        parts.append(f"predicted worst deviation {dev:.3f} mm")
     if review.get("auto"):
         parts.append(f"found without clicks: {' and '.join(review['auto'])}")
     return "; ".join(parts) or "the photo did not confirm the annotations"

@@ -61,7 +61,7 @@ def test_reconstruct_then_slice_records_artifacts_metrics_and_stage_times(any_se
     job_id = new_job(any_settings, synthetic)
     assert reconstruct_job(db, any_settings, job_id) == Outcome.done
     j = job(any_settings, job_id)
-    # ~7 px/mm cannot promise a 0.1 mm duplicate: the job waits for a person (see test_review_stage)
+    # at ~7 px/mm the photo does not confirm these clicks: the job waits for a person (see test_review_stage)
     assert j.status == JobStatus.review and j.attempts == 1
     assert j.review.needs_review and j.review.predicted_max_deviation_mm > 0.1
     assert j.metrics.px_per_mm > 5 and j.metrics.volume_mm3 > 100
