@@ -51,19 +51,31 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
 
 
 def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
-    """Annotations whose curves are the best-supported code's edge (in the refined corners)."""
-    from services.worker.vision.autocurves import find_code_edge
+    """Annotations whose curves are found in the photo (in the refined corners).
+
+    A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
+    other curve (tracks, uncoded edges) is traced as the best path through the rectified blade.
+    Either is then snapped to the photo by the refinement, like clicks.
+    """
+    from services.worker.vision.autocurves import find_code_edge, trace_curves
     from services.worker.vision.refine import blade_frame, corners_array
 
     if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
-        raise UserError("automatic curves need the four corners O, P, R, Q (automatic corners are not implemented)")
+        raise UserError("automatic curves need the four corners O, P, R, Q (or ask for automatic corners too)")
     gray = to_gray(image)
     cr = refine_corners(gray, blank, annotations.corners.model_dump())
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info = {}, {}
-    for name in blank.cut.curves:
-        _, edge_mm, info[name] = find_code_edge(gray, blank, cr.corners, name)
-        curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm[::5])]
+    if blank.bitting is not None and blank.cut is not Cut.track:
+        found = {}
+        for name in blank.cut.curves:
+            _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
+            found[name] = (edge_mm[::5], {"method": "code", **meta})
+    else:
+        found = trace_curves(gray, blank, cr.corners)
+    for name, (edge_mm, meta) in found.items():
+        curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
+        info[name] = meta
     return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
 
 
@@ -99,11 +111,18 @@ def auto_modes(annotations: Annotations, blank: BlankSpec) -> tuple[bool, bool]:
 
 
 def refuse_unsupported(blank: BlankSpec, asked: str) -> None:
-    """``UserError`` when the curves of ``blank`` cannot be found automatically."""
-    if blank.bitting is None or blank.cut is Cut.track:
-        raise UserError(f"{asked}: the curves of blank {blank.name} ({blank.cut.value}) cannot be found "
-                        "automatically yet (only edge-cut blanks with a bitting specification); "
-                        "click its corners and curves")
+    """``UserError`` when the curves of ``blank`` cannot be found automatically.
+
+    Every cut type can be (a code's edge for coded blanks, a traced path otherwise), so this
+    refuses only a blank too narrow to hold its curves' search bands: nothing seeded or sane.
+    """
+    from services.worker.vision.autocurves import curve_band
+
+    for name in blank.cut.curves:
+        lo, hi = curve_band(blank, name)
+        if hi - lo <= 0.2:
+            raise UserError(f"{asked}: blank {blank.name} ({blank.cut.value}, {blank.width:g} mm wide) is too "
+                            f"narrow to search for its {name} curve automatically; click its curves")
 
 
 def improve_annotations(
@@ -118,11 +137,10 @@ def improve_annotations(
 ) -> tuple[Annotations, dict]:
     """(improved annotations, report) for a decoded photo (h, w, 3) uint8.
 
-    ``auto_curves``: find the cut's curves without clicks (coded blanks only, see
-    ``autocurves``); the annotations then need only the blank and the corners.
-    ``auto_corners``: propose the corners too (``autocorners``; implies ``auto_curves``): the
-    annotations need only the blank. Blanks whose curves cannot be found automatically (track
-    keys, uncoded blanks) are a ``UserError``.
+    ``auto_curves``: find the cut's curves without clicks (``autocurves``: a coded blank's
+    best-supported code, any other curve traced); the annotations then need only the blank and
+    the corners. ``auto_corners``: propose the corners too (``autocorners``; implies
+    ``auto_curves``): the annotations need only the blank.
 
     Bad annotations raise the pipeline's own ``UserError`` (they are validated first). With
     ``snap_to_code`` a blank without bitting, or a code that breaks MACS, is a ``UserError``.

@@ -18,6 +18,8 @@ import numpy as np
 from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
 from services.worker.vision.edges import find_edges, homography
 from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
+from services.worker.vision.trace import SUPPORT_CAP as TRACE_CAP
+from services.worker.vision.trace import WARDING_PX, edge_search, warding_lines
 from services.worker.vision.walls import wall_offsets
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
@@ -43,6 +45,11 @@ def _support(gray, H, size, blank, x, y, face, ppm, noise) -> tuple[np.ndarray, 
     out_wall = -face * wall
     out_cand = -face * np.nan_to_num(hits.offset)
     st[(out_wall[:, None] > 1.5 / ppm) & (out_cand > 0.5 * out_wall[:, None])] = 0.0
+    # A flat stretch on a warding line is supported by the warding, whatever the cut does there.
+    flat = np.abs(np.gradient(y, x)) <= 0.3 if len(x) > 1 else np.ones(len(x), bool)
+    hit_y = y[:, None] + np.nan_to_num(hits.offset) * nrm[:, 1:2]
+    for yw in warding_lines(blank):
+        st[flat[:, None] & (np.abs(hit_y - yw) <= WARDING_PX / ppm)] = 0.0
     return np.minimum(st.max(axis=1) / hits.noise, SUPPORT_CAP), hits.noise
 
 
@@ -145,3 +152,76 @@ def find_code_edge(
     info = {"code": code, "support": round(best_support, 3), "cut_margin": [round(m, 3) for m in margins],
             "confidence": round(conf, 3)}
     return code, np.column_stack([x, y]), info
+
+
+# --- curves without a code: traced ---------------------------------------------------------------
+
+TRACE_MARGIN_FULL = 4.0  # SNR units: a path beating every clearly different one by this much scores 1
+EDGE_TOL_MM = 0.15  # the corners' own uncertainty: a curve may reach this far past the blade's edge
+CUT_MIN_FRAC = 0.25  # an uncoded edge cut leaves at least this much of the blade's width
+TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's edges (and the walls)
+WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
+
+
+def curve_band(blank: BlankSpec, name: str) -> tuple[float, float]:
+    """The y range (mm) curve ``name`` can occupy for the blank's cut type.
+
+    An edge cut's upper curve lies between the deepest cut (the code's deepest root, or a
+    quarter of the width without a code) and the full width; a double edge's two curves each
+    keep to their half; a track's curves lie inside the blade, off its outer edges.
+    """
+    w = blank.width
+    if blank.cut is Cut.track:
+        return TRACK_MARGIN_MM, w - TRACK_MARGIN_MM
+    b = blank.bitting
+    if blank.cut is Cut.edge:
+        low = min(b.depths) - 0.3 if b is not None else CUT_MIN_FRAC * w
+        return max(low, 0.1 * w), w + EDGE_TOL_MM
+    deepest = (w - min(b.depths) + 0.3) if b is not None else 0.5 * w - WEB_MM
+    deepest = min(deepest, 0.5 * w - WEB_MM)
+    return (w - deepest, w + EDGE_TOL_MM) if name == "upper" else (-EDGE_TOL_MM, deepest)
+
+
+def wall_depth(blank: BlankSpec) -> float:
+    """Height (mm) of the wall under a curve: a groove's depth, or the blade's thickness."""
+    return blank.thickness - blank.rib_thickness if blank.cut is Cut.track else blank.thickness
+
+
+def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str, tuple[np.ndarray, dict]]:
+    """Every curve of ``blank`` traced without a code: name -> ((n, 2) mm edge, info).
+
+    All the curves of a key share one polarity (the face is brighter, or darker, than what lies
+    beyond every edge of it: the table, or a groove's floor); a track's lower curve must lie
+    below its upper one. ``info``: ``support`` (mean capped SNR along the path), ``margin``
+    (the 5th percentile over x of the lead, SNR units, of the best path over any path clearly
+    off it there), ``confidence`` 0..1, ``polarity``.
+    """
+    H = homography(blade_frame(blank), corners_array(corners))
+    ppm = px_per_mm(H, blank)
+    searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n), wall_depth(blank))
+                for n in blank.cut.curves}
+    options = []
+    for pol in (1.0, -1.0):
+        traces = {n: es.solve(pol) for n, es in searches.items()}
+        ordered = True
+        if blank.cut is Cut.track:
+            ordered = bool(np.median(traces["upper"].y - traces["lower"].y) > 0)
+        options.append((ordered, sum(t.score for t in traces.values()), pol, traces))
+    options.sort(key=lambda o: (o[0], o[1]), reverse=True)
+    ordered, _, pol, traces = options[0]
+    out = {}
+    for n, t in traces.items():
+        inner = (t.x >= 0.5) & (t.x <= blank.length - 0.5)
+        margin = float(np.percentile(t.margin[inner] if inner.any() else t.margin, 5))
+        support = float(np.mean(t.support))
+        conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1))
+        if not ordered:
+            conf = 0.0
+        y = t.y
+        if n == "lower" and blank.cut is Cut.track:
+            y = np.minimum(y, traces["upper"].y)
+        out[n] = (np.column_stack([t.x, y]), {
+            "method": "trace", "support": round(support, 3), "margin": round(margin, 3),
+            "polarity": int(pol), "confidence": round(conf, 3),
+        })
+    return out

@@ -1,0 +1,276 @@
+"""Trace a face edge along the blade without clicks: an optimal path through the rectified blade.
+
+The blade is resampled from the photo into a raster in the blade frame (a column every photo
+pixel along x, a row every half pixel along y, through the homography of the corners), and the
+edge is the path y(x), one row per column, that collects the most face-edge support: the
+gradient across the path (projected on the normal of the path's own slope), towards the face
+with one polarity, in noise units and capped, minus a small price per row of slope. A dynamic
+programme over the columns finds it exactly; forward and backward passes give, at every
+column, the best path forced through any other row, so the *margin* of the chosen path over
+the best clearly different one says how ambiguous the photo is there.
+
+Three things the photo shows beside a face edge are handled by the model, not by luck:
+- the key's side wall (under tilt): its far edge lies outside the face by the wall's projected
+  width (``walls.wall_offsets``); a path is credited with the edge found one wall's width
+  outwards, so the face edge (face + wall's far edge) beats the wall's far edge (far edge + table);
+- the warding grooves of the blank's profile draw straight lines along x on the face: a flat
+  path on one of them is not credited (a cut's root cannot be told from a warding line there);
+- the blade's outer edges, and the other curve: the caller gives the band of y the curve can
+  occupy for its cut type.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.worker.vision.edges import apply_h, sample
+from services.worker.vision.walls import wall_offsets
+from shared.schemas.blank import BlankSpec
+
+SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
+MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
+SLOPE_PRICE = float(__import__("os").environ.get("SP", "0.35"))  # SNR units per row of rise per column: a mild preference for straight
+MAX_TRACE_PPM = float(__import__("os").environ.get("MP", "30"))  # a sharper photo is traced at half its resolution (then snapped at full)
+WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
+WALL_BONUS = float(__import__("os").environ.get("WB", "1.0"))
+WARDING_PX = 2.0  # a flat path this close (px) to a warding line gets no support from it
+WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
+MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
+
+
+@dataclass
+class Trace:
+    """A traced edge: ``x``, ``y`` (n,) mm in the blade frame, one point per photo pixel along x.
+
+    ``support`` (n,) capped SNR collected at each column; ``margin`` (n,) by how much (SNR units,
+    summed over the path) the best path beats the best one forced at least ``MARGIN_AWAY_PX``
+    away at that column; ``polarity`` +1 where the face is brighter than what lies beyond it.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    support: np.ndarray
+    margin: np.ndarray
+    polarity: float
+    score: float
+
+    def summary(self) -> dict:
+        """Per-curve figures for the report: mean support, a low margin, the path's roughness."""
+        return {
+            "support": round(float(np.mean(self.support)), 3),
+            "margin_p05": round(float(np.percentile(self.margin, 5)), 3),
+            "polarity": int(self.polarity),
+        }
+
+
+def warding_lines(blank: BlankSpec) -> np.ndarray:
+    """y (mm) of the lines the profile's warding draws on the face: breaks of its top surface."""
+    if not blank.profile:
+        return np.zeros(0)
+    poly = np.array(list(blank.profile) + [blank.profile[0]], float)
+    ys = poly[:-1, 0]
+    top = np.full(len(ys), -np.inf)
+    for (y0, z0), (y1, z1) in zip(poly[:-1], poly[1:], strict=True):
+        if abs(y1 - y0) < 1e-9:
+            continue
+        u = (ys - y0) / (y1 - y0)
+        ok = (u >= -1e-9) & (u <= 1 + 1e-9)
+        top[ok] = np.maximum(top[ok], z0 + u[ok] * (z1 - z0))
+    z = poly[:-1, 1]
+    on_top = (z >= top - 1e-6) & (ys > 1e-6) & (ys < blank.width - 1e-6)
+    return np.unique(np.round(ys[on_top], 6))
+
+
+@dataclass
+class Raster:
+    """The rectified blade: gradients (columns x rows) of the photo sampled in the blade frame."""
+
+    x: np.ndarray  # (C,) mm
+    y: np.ndarray  # (R,) mm, increasing
+    gx: np.ndarray  # (C, R) grey levels per mm
+    gy: np.ndarray
+    noise: float  # robust gradient noise, same unit
+    ppm: float  # raster px per mm (the photo's, or half of it on a reduced photo)
+
+
+def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> Raster:
+    """Sample the photo on a blade-frame grid, a pixel apart both ways, smoothed by ~1 px.
+
+    A photo sharper than ``MAX_TRACE_PPM`` is first halved (a Gaussian pyramid step, so nothing
+    aliases): a path a pixel off is snapped to the edge afterwards anyway, and the halved raster
+    is a quarter of the work.
+    """
+    if ppm > MAX_TRACE_PPM:
+        corners = apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+        pad = 8
+        c0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - pad, 0)
+        c1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad, [gray.shape[1], gray.shape[0]])
+        crop = np.ascontiguousarray(gray[c0[1]:c1[1], c0[0]:c1[0]])
+        small = cv2.pyrDown(crop)
+        # pyrDown: small pixel (i, j) is the 5-tap mean centred on crop pixel (2i, 2j)
+        T = np.array([[0.5, 0, -0.5 * c0[0]], [0, 0.5, -0.5 * c0[1]], [0, 0, 1.0]])
+        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1)
+    d = 1.0 / ppm
+    xs = np.arange(x0, x1 + 1e-9, d)
+    ys = np.arange(y0, y1 + 1e-9, d)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (C, R, 2)
+    img = sample(gray, apply_h(H, grid)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
+    gx = np.gradient(img, d, axis=0)
+    gy = np.gradient(img, d, axis=1)
+    med = np.median(gy)
+    noise = float(1.4826 * np.median(np.abs(gy - med)) + 1e-6)
+    return Raster(xs, ys, gx, gy, noise, ppm)
+
+
+def _shift_rows(a: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """a[c, r + s[c]] (0 beyond the raster), for a per-column integer shift s (C,)."""
+    r = np.arange(a.shape[1])[None, :] + s[:, None]
+    valid = (r >= 0) & (r < a.shape[1])
+    out = np.take_along_axis(a, np.clip(r, 0, a.shape[1] - 1), axis=1)
+    return np.where(valid, out, 0.0)
+
+
+@dataclass
+class EdgeSearch:
+    """One curve's search: the raster and its supports for both polarities, ready to solve."""
+
+    raster: Raster
+    shifts: np.ndarray  # (2K+1,) rows per column a path may rise
+    S: dict  # polarity -> (2K+1, C, R) support of a path through (c, r) arriving with each slope
+
+    def score(self, pol: float) -> float:
+        """The best path's total support with this polarity (forward pass only)."""
+        return _forward(self.S[pol], self.shifts)[0][-1].max()
+
+    def solve(self, pol: float) -> Trace:
+        path, sup, margin, score = _solve(self.S[pol], self.shifts)
+        return Trace(self.raster.x, self.raster.y[path], sup, margin, pol, score)
+
+
+def edge_search(
+    gray: np.ndarray,
+    H: np.ndarray,
+    ppm: float,
+    blank: BlankSpec,
+    band: tuple[float, float],
+    face: float,
+    wall_depth: float,
+    x_range: tuple[float, float] | None = None,
+) -> EdgeSearch:
+    """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
+
+    ``face`` +1 where the key's face lies above the curve (+y), -1 below; ``wall_depth`` mm: the
+    height of the wall under the curve (blade thickness, or a groove's depth). The support is
+    computed for both polarities (face brighter than what lies beyond it, +1, or darker, -1).
+    """
+    x0, x1 = x_range if x_range is not None else (0.0, blank.length)
+    size = (gray.shape[1], gray.shape[0])
+    # The wall's far edge, per column, as a displacement of the curve (mm): the parallax of depth.
+    xc = np.linspace(x0, x1, 24)
+    mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
+    dxw = wall_offsets(H, size, wall_depth, mid, np.tile([1.0, 0.0], (len(xc), 1)))
+    dyw = wall_offsets(H, size, wall_depth, mid, np.tile([0.0, 1.0], (len(xc), 1)))
+    out = -face  # the outward direction along y
+    reach = float(np.max(np.abs(dxw) * MAX_SLOPE + np.abs(dyw))) + 3.0 / ppm
+    lo = band[0] - (reach if out < 0 else 0.0) - 4.0 / ppm
+    hi = band[1] + (reach if out > 0 else 0.0) + 4.0 / ppm
+    ras = rectify(gray, H, ppm, x0, x1, lo, hi)
+    C, R = ras.gx.shape
+    d = 1.0 / ras.ppm
+    Dx, Dy = np.interp(ras.x, xc, dxw), np.interp(ras.x, xc, dyw)
+    in_band = (ras.y >= band[0]) & (ras.y <= band[1])
+    near_ward = np.zeros(R, bool)
+    for yw in warding_lines(blank):
+        near_ward |= np.abs(ras.y - yw) <= WARDING_PX / ppm
+    K = int(np.floor(MAX_SLOPE + 1e-9))
+    shifts = np.arange(-K, K + 1)
+    S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+    for k, m in enumerate(shifts.astype(float)):
+        gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
+        a = np.abs(gn)
+        # Only the crest of the gradient across the path supports it: capped support would
+        # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
+        crest = np.zeros_like(a, bool)
+        crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
+        toward = np.where(crest, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+        # The wall's far edge: its position follows from an estimated camera, so it is credited
+        # anywhere within a pixel or two of where it is expected.
+        far = np.minimum(a / ras.noise, SUPPORT_CAP)
+        far = np.maximum.reduce([np.roll(far, j, axis=1) for j in (-2, -1, 0, 1, 2)])
+        wall = Dy - m * Dx  # mm along y: where the wall's far edge lies
+        visible = out * wall > WALL_MIN_PX / ppm
+        bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+        for pol in (1.0, -1.0):
+            s = np.clip(pol * toward, 0, SUPPORT_CAP) + bonus
+            if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
+                s[:, near_ward] = 0.0
+            s[:, ~in_band] = -1e3
+            S[pol][k] = s
+    return EdgeSearch(ras, shifts, S)
+
+
+def trace_edge(gray, H, ppm, blank, band, face, wall_depth, x_range=None, polarity=None) -> Trace:
+    """The best-supported face edge y(x) within ``band``; ``polarity`` None: the better one."""
+    es = edge_search(gray, H, ppm, blank, band, face, wall_depth, x_range)
+    pol = polarity if polarity is not None else max((1.0, -1.0), key=es.score)
+    return es.solve(pol)
+
+
+def _forward(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward max-sum over columns: best total arriving at (c, r), and the slope index taken."""
+    nk, C, R = S.shape
+    price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)[:, None]
+    K = int(np.max(np.abs(shifts)))
+    neg = np.float32(-1e9)
+    F = np.empty((C, R), np.float32)
+    arg = np.zeros((C, R), np.int8)
+    F[0] = S[K, 0]  # the first column: as if arriving flat
+    pad = np.full(R + 2 * K, neg, np.float32)
+    take = K - shifts[:, None] + np.arange(R)[None, :]  # arriving at r with shift d: from r - d
+    rows = np.arange(R)
+    for c in range(1, C):
+        pad[K:K + R] = F[c - 1]
+        cand = pad[take] - price + S[:, c, :]
+        j = np.argmax(cand, axis=0)
+        arg[c] = j
+        F[c] = cand[j, rows]
+    return F, arg
+
+
+def _solve(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,), score)."""
+    nk, C, R = S.shape
+    price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)
+    K = int(np.max(np.abs(shifts)))
+    neg = np.float32(-1e9)
+    F, arg = _forward(S, shifts)
+    # backward: the best continuation from (c, r) to the last column
+    B = np.zeros((C, R), np.float32)
+    padk = np.full((nk, R + 2 * K), neg, np.float32)
+    ks = np.arange(nk)[:, None]
+    take = K + shifts[:, None] + np.arange(R)[None, :]  # row r + d, for each slope
+    for c in range(C - 2, -1, -1):
+        padk[:, K:K + R] = S[:, c + 1, :] + B[c + 1][None, :]
+        B[c] = (padk[ks, take] - price[:, None]).max(axis=0)
+    r = int(np.argmax(F[-1]))
+    path = np.empty(C, int)
+    sup = np.empty(C, np.float32)
+    for c in range(C - 1, -1, -1):
+        path[c] = r
+        if c > 0:
+            k = int(arg[c, r])
+            sup[c] = S[k, c, r]
+            r = r - int(shifts[k])
+        else:
+            sup[c] = S[K, 0, r]
+    score = float(F[-1].max())
+    total = F + B  # best path through (c, r)
+    rows = np.arange(R)[None, :]
+    away = np.abs(rows - path[:, None]) >= MARGIN_AWAY_PX
+    alt = np.where(away, total, neg).max(axis=1)
+    margin = np.maximum(score - alt, 0.0)
+    return path, sup, margin, score
