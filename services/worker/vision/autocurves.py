@@ -160,6 +160,8 @@ TRACE_MARGIN_FULL = 4.0  # SNR units: a path beating every clearly different one
 EDGE_TOL_MM = 0.15  # the corners' own uncertainty: a curve may reach this far past the blade's edge
 CUT_MIN_FRAC = 0.25  # an uncoded edge cut leaves at least this much of the blade's width
 TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's edges (and the walls)
+GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
+END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
 
@@ -187,41 +189,88 @@ def wall_depth(blank: BlankSpec) -> float:
     return blank.thickness - blank.rib_thickness if blank.cut is Cut.track else blank.thickness
 
 
+def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], split: float | None) -> dict:
+    """The curves, name -> Trace, with one polarity for the whole key. Beyond ``split`` (a
+    track's division) the groove goes through: its walls are the blade's whole thickness and
+    what shows through it is the table, so either polarity counts there."""
+    searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
+                               wall_depth(blank), x_range, split, blank.thickness) for n in blank.cut.curves}
+    if blank.cut is not Cut.track:
+        pol = max((1.0, -1.0), key=lambda p: sum(es.path(p)[1] for es in searches.values()))
+        return {n: es.solve(pol) for n, es in searches.items()}
+    # The groove's two edges must not cross, nor run into the wall that shows under the other:
+    # trace one freely and the other beyond it, both ways round and with either polarity; keep
+    # the one whose free curve also stays clear of the other's wall, then the best supported.
+    lo, up = searches["lower"], searches["upper"]
+    options = []
+    for pol in (1.0, -1.0):
+        yl, sl, _ = lo.path(pol)
+        bu = up.bias_between(below=lo.wall_edge(yl) + GROOVE_MIN_MM)
+        yu, su, _ = up.path(pol, bu)
+        clash = float(np.mean(yl > up.wall_edge(yu) - GROOVE_MIN_MM))
+        options.append(((clash > 0.02, -(sl + su)), pol, None, bu))
+        yu, su, _ = up.path(pol)
+        bl = lo.bias_between(above=up.wall_edge(yu) - GROOVE_MIN_MM)
+        yl, sl, _ = lo.path(pol, bl)
+        clash = float(np.mean(yu < lo.wall_edge(yl) + GROOVE_MIN_MM))
+        options.append(((clash > 0.02, -(sl + su)), pol, bl, None))
+    _, pol, bl, bu = min(options, key=lambda o: o[0])
+    return {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
+
+
+def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Carry a traced curve on to x = 0 and x = length along its end slopes (fitted over ``ds``)."""
+    xs, ys = [x], [y]
+    for end, sel in ((0.0, x <= x[0] + ds), (length, x >= x[-1] - ds)):
+        if abs(end - (x[0] if end == 0.0 else x[-1])) < 1e-9 or sel.sum() < 2:
+            continue
+        a, b = np.polyfit(x[sel], y[sel], 1)
+        xe = np.array([end])
+        if end == 0.0:
+            xs.insert(0, xe)
+            ys.insert(0, a * xe + b)
+        else:
+            xs.append(xe)
+            ys.append(a * xe + b)
+    return np.concatenate(xs), np.concatenate(ys)
+
+
 def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str, tuple[np.ndarray, dict]]:
     """Every curve of ``blank`` traced without a code: name -> ((n, 2) mm edge, info).
 
     All the curves of a key share one polarity (the face is brighter, or darker, than what lies
-    beyond every edge of it: the table, or a groove's floor); a track's lower curve must lie
-    below its upper one. ``info``: ``support`` (mean capped SNR along the path), ``margin``
-    (the 5th percentile over x of the lead, SNR units, of the best path over any path clearly
-    off it there), ``confidence`` 0..1, ``polarity``.
+    beyond every edge of it: the table, or a groove's floor), except across a track's division
+    (beyond it the groove shows the table, not its floor); a track's lower curve lies below its
+    upper one. Next to the shoulder and the tip the handle's and the tip's edges cross the
+    curve: it is traced from ``END_MM`` inside and carried on to the ends along its slope.
+    ``info``: ``support`` (mean capped SNR along the path), ``margin`` (the 5th percentile over
+    x of the lead, SNR units, of the best path over any path clearly off it there),
+    ``confidence`` 0..1, ``polarity`` (per section).
     """
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
-    searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n), wall_depth(blank))
-                for n in blank.cut.curves}
-    options = []
-    for pol in (1.0, -1.0):
-        traces = {n: es.solve(pol) for n, es in searches.items()}
-        ordered = True
-        if blank.cut is Cut.track:
-            ordered = bool(np.median(traces["upper"].y - traces["lower"].y) > 0)
-        options.append((ordered, sum(t.score for t in traces.values()), pol, traces))
-    options.sort(key=lambda o: (o[0], o[1]), reverse=True)
-    ordered, _, pol, traces = options[0]
+    end = max(END_MM, END_PX / ppm)
+    split = None
+    if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
+        split = blank.division
+    sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split)]
     out = {}
-    for n, t in traces.items():
-        inner = (t.x >= 0.5) & (t.x <= blank.length - 0.5)
-        margin = float(np.percentile(t.margin[inner] if inner.any() else t.margin, 5))
-        support = float(np.mean(t.support))
+    for n in blank.cut.curves:
+        parts = [sec[n] for sec in sections]
+        x = np.concatenate([t.x for t in parts])
+        y = np.concatenate([t.y for t in parts])
+        sup = np.concatenate([t.support for t in parts])
+        mar = np.concatenate([t.margin for t in parts])
+        keep = np.concatenate([[True], np.diff(x) > 1e-9])
+        x, y = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end)
+        margin = float(np.percentile(mar, 5))
+        support = float(np.mean(sup))
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1))
-        if not ordered:
-            conf = 0.0
-        y = t.y
-        if n == "lower" and blank.cut is Cut.track:
-            y = np.minimum(y, traces["upper"].y)
-        out[n] = (np.column_stack([t.x, y]), {
+        out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "margin": round(margin, 3),
-            "polarity": int(pol), "confidence": round(conf, 3),
+            "polarity": [int(t.polarity) for t in parts], "confidence": round(conf, 3),
         })
+    if blank.cut is Cut.track:
+        lo, up = out["lower"][0], out["upper"][0]
+        lo[:, 1] = np.minimum(lo[:, 1], np.interp(lo[:, 0], up[:, 0], up[:, 1]))
     return out

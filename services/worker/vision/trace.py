@@ -141,14 +141,34 @@ class EdgeSearch:
     raster: Raster
     shifts: np.ndarray  # (2K+1,) rows per column a path may rise
     S: dict  # polarity -> (2K+1, C, R) support of a path through (c, r) arriving with each slope
+    wall: np.ndarray  # (C, 2) mm: the parallax (dx, dy) of the wall's far edge, per column
+    out: float  # +1: beyond the face is +y
+    split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
 
-    def score(self, pol: float) -> float:
-        """The best path's total support with this polarity (forward pass only)."""
-        return _forward(self.S[pol], self.shifts)[0][-1].max()
+    def wall_edge(self, y: np.ndarray) -> np.ndarray:
+        """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
+        m = np.gradient(y, self.raster.x) if len(y) > 1 else np.zeros_like(y)
+        shift = self.wall[:, 1] - m * self.wall[:, 0]
+        return y + self.out * np.maximum(self.out * shift, 0.0)
 
-    def solve(self, pol: float) -> Trace:
-        path, sup, margin, score = _solve(self.S[pol], self.shifts)
-        return Trace(self.raster.x, self.raster.y[path], sup, margin, pol, score)
+    def bias_between(self, below: np.ndarray | None = None, above: np.ndarray | None = None) -> np.ndarray:
+        """(C, R) bias forbidding rows not above ``below`` / not below ``above`` (y per column, mm)."""
+        y = self.raster.y[None, :]
+        ok = np.ones((len(self.raster.x), len(self.raster.y)), bool)
+        if below is not None:
+            ok &= y > below[:, None]
+        if above is not None:
+            ok &= y < above[:, None]
+        return np.where(ok, 0.0, -1e3).astype(np.float32)
+
+    def path(self, pol, bias: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+        """The best path's y (C,) mm, its score and its support per column (no margins)."""
+        rows, sup, _, score = _solve(self.S[pol], self.shifts, bias, margins=False)
+        return self.raster.y[rows], score, sup
+
+    def solve(self, pol: float, bias: np.ndarray | None = None) -> Trace:
+        rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias)
+        return Trace(self.raster.x, self.raster.y[rows], sup, margin, pol, score)
 
 
 def edge_search(
@@ -160,8 +180,13 @@ def edge_search(
     face: float,
     wall_depth: float,
     x_range: tuple[float, float] | None = None,
+    split_x: float | None = None,
+    depth_beyond: float | None = None,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
+
+    ``split_x``: beyond it the walls are ``depth_beyond`` high and either polarity counts (a
+    track's division, where the groove goes through and shows the table).
 
     ``face`` +1 where the key's face lies above the curve (+y), -1 below; ``wall_depth`` mm: the
     height of the wall under the curve (blade thickness, or a groove's depth). The support is
@@ -172,8 +197,14 @@ def edge_search(
     # The wall's far edge, per column, as a displacement of the curve (mm): the parallax of depth.
     xc = np.linspace(x0, x1, 24)
     mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
-    dxw = wall_offsets(H, size, wall_depth, mid, np.tile([1.0, 0.0], (len(xc), 1)))
-    dyw = wall_offsets(H, size, wall_depth, mid, np.tile([0.0, 1.0], (len(xc), 1)))
+    xc = np.unique(np.concatenate([xc, [split_x - 1e-6, split_x]] if split_x is not None else [xc]))
+    mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
+    beyond = (xc >= split_x) if split_x is not None and depth_beyond is not None else np.zeros(len(xc), bool)
+    dxw, dyw = np.zeros(len(xc)), np.zeros(len(xc))
+    for sel, depth in ((~beyond, wall_depth), (beyond, depth_beyond)):
+        if sel.any():
+            dxw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
+            dyw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
     out = -face  # the outward direction along y
     reach = float(np.max(np.abs(dxw) * MAX_SLOPE + np.abs(dyw))) + 3.0 / ppm
     lo = band[0] - (reach if out < 0 else 0.0) - 4.0 / ppm
@@ -182,6 +213,8 @@ def edge_search(
     C, R = ras.gx.shape
     d = 1.0 / ras.ppm
     Dx, Dy = np.interp(ras.x, xc, dxw), np.interp(ras.x, xc, dyw)
+    # beyond the split the table shows through the groove: its shade against the face is anything
+    through = ras.x >= split_x if split_x is not None else np.zeros(len(ras.x), bool)
     in_band = (ras.y >= band[0]) & (ras.y <= band[1])
     near_ward = np.zeros(R, bool)
     for yw in warding_lines(blank):
@@ -205,22 +238,25 @@ def edge_search(
         visible = out * wall > WALL_MIN_PX / ppm
         bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
         for pol in (1.0, -1.0):
-            s = np.clip(pol * toward, 0, SUPPORT_CAP) + bonus
+            # Where the wall shows, the face edge is against the wall, whose shade is anything.
+            s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
+            s = np.minimum(s, SUPPORT_CAP) + bonus
             if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
                 s[:, near_ward] = 0.0
             s[:, ~in_band] = -1e3
             S[pol][k] = s
-    return EdgeSearch(ras, shifts, S)
+    split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split)
 
 
 def trace_edge(gray, H, ppm, blank, band, face, wall_depth, x_range=None, polarity=None) -> Trace:
     """The best-supported face edge y(x) within ``band``; ``polarity`` None: the better one."""
     es = edge_search(gray, H, ppm, blank, band, face, wall_depth, x_range)
-    pol = polarity if polarity is not None else max((1.0, -1.0), key=es.score)
+    pol = polarity if polarity is not None else max((1.0, -1.0), key=lambda p: es.path(p)[1])
     return es.solve(pol)
 
 
-def _forward(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Forward max-sum over columns: best total arriving at (c, r), and the slope index taken."""
     nk, C, R = S.shape
     price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)[:, None]
@@ -228,12 +264,12 @@ def _forward(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     neg = np.float32(-1e9)
     F = np.empty((C, R), np.float32)
     arg = np.zeros((C, R), np.int8)
-    F[0] = S[K, 0]  # the first column: as if arriving flat
+    F[0] = S[K, 0] + (bias[0] if bias is not None else 0)  # the first column: as if arriving flat
     pad = np.full(R + 2 * K, neg, np.float32)
     take = K - shifts[:, None] + np.arange(R)[None, :]  # arriving at r with shift d: from r - d
     rows = np.arange(R)
     for c in range(1, C):
-        pad[K:K + R] = F[c - 1]
+        pad[K:K + R] = F[c - 1] if bias is None else F[c - 1] + bias[c]
         cand = pad[take] - price + S[:, c, :]
         j = np.argmax(cand, axis=0)
         arg[c] = j
@@ -241,33 +277,41 @@ def _forward(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return F, arg
 
 
-def _solve(S: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,), score)."""
+def _backtrack(S, shifts, F, arg, bias) -> tuple[np.ndarray, np.ndarray]:
+    """The best path's rows (C,) and the support it collected at each column (C,)."""
+    C = S.shape[1]
+    K = int(np.max(np.abs(shifts)))
+    r = int(np.argmax(F[-1]))
+    path = np.empty(C, int)
+    sup = np.empty(C, np.float32)
+    for c in range(C - 1, -1, -1):
+        path[c] = r
+        k = int(arg[c, r]) if c > 0 else K
+        sup[c] = S[k, c, r] + (bias[c, r] if bias is not None else 0)
+        r = r - int(shifts[k])
+    return path, sup
+
+
+def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: bool = True):
+    """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,) or
+    None, score). ``bias`` (C, R) is added to every slope's support (-1e3: forbidden)."""
     nk, C, R = S.shape
     price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)
     K = int(np.max(np.abs(shifts)))
     neg = np.float32(-1e9)
-    F, arg = _forward(S, shifts)
+    F, arg = _forward(S, shifts, bias)
+    path, sup = _backtrack(S, shifts, F, arg, bias)
+    score = float(F[-1].max())
+    if not margins:
+        return path, sup, None, score
     # backward: the best continuation from (c, r) to the last column
     B = np.zeros((C, R), np.float32)
     padk = np.full((nk, R + 2 * K), neg, np.float32)
     ks = np.arange(nk)[:, None]
     take = K + shifts[:, None] + np.arange(R)[None, :]  # row r + d, for each slope
     for c in range(C - 2, -1, -1):
-        padk[:, K:K + R] = S[:, c + 1, :] + B[c + 1][None, :]
+        padk[:, K:K + R] = S[:, c + 1, :] + B[c + 1][None, :] + (bias[c + 1][None, :] if bias is not None else 0)
         B[c] = (padk[ks, take] - price[:, None]).max(axis=0)
-    r = int(np.argmax(F[-1]))
-    path = np.empty(C, int)
-    sup = np.empty(C, np.float32)
-    for c in range(C - 1, -1, -1):
-        path[c] = r
-        if c > 0:
-            k = int(arg[c, r])
-            sup[c] = S[k, c, r]
-            r = r - int(shifts[k])
-        else:
-            sup[c] = S[K, 0, r]
-    score = float(F[-1].max())
     total = F + B  # best path through (c, r)
     rows = np.arange(R)[None, :]
     away = np.abs(rows - path[:, None]) >= MARGIN_AWAY_PX
