@@ -79,6 +79,23 @@ def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) 
     return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
 
 
+def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
+    """A track's found curves with the lower never above the upper (snapping each curve on its
+    own can cross them by a pixel where the groove is narrow): both on the union of their x."""
+    from services.worker.vision.refine import blade_frame, corners_array
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    Hi = np.linalg.inv(H)
+    lo = apply_h(Hi, np.asarray(curves["lower"], float))
+    up = apply_h(Hi, np.asarray(curves["upper"], float))
+    lo, up = lo[np.argsort(lo[:, 0], kind="stable")], up[np.argsort(up[:, 0], kind="stable")]
+    x = np.union1d(lo[:, 0], up[:, 0])
+    yl, yu = np.interp(x, lo[:, 0], lo[:, 1]), np.interp(x, up[:, 0], up[:, 1])
+    yl = np.minimum(yl, yu)
+    return {**curves, "lower": [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, yl]))],
+            "upper": [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, yu]))]}
+
+
 def _auto_corners(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
     """Annotations with proposed corners (``autocorners.find_corners``) and the proposal's report."""
     from services.worker.vision.autocorners import find_corners
@@ -176,6 +193,8 @@ def improve_annotations(
                 "median_snr": rc.median_snr,
                 "confidence": conf.curve_confidence(rc.refined_fraction, rc.median_snr),
             }
+        if auto_curves and blank.cut is Cut.track:
+            new_curves = _keep_track_order(new_curves, blank, cr.corners)
         current = Annotations(
             blank=annotations.blank,
             corners={n: cr.corners[n] for n in CORNER_NAMES},

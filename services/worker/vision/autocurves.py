@@ -194,7 +194,8 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     track's division) the groove goes through: its walls are the blade's whole thickness and
     what shows through it is the table, so either polarity counts there."""
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
-                               wall_depth(blank), x_range, split, blank.thickness) for n in blank.cut.curves}
+                               wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
+                for n in blank.cut.curves}
     if blank.cut is not Cut.track:
         pol = max((1.0, -1.0), key=lambda p: sum(es.path(p)[1] for es in searches.values()))
         return {n: es.solve(pol) for n, es in searches.items()}

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.worker.vision.edges import apply_h, sample
+from services.worker.vision.edges import STEP_MONOTONE, apply_h, sample
 from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec
 
@@ -34,10 +34,12 @@ SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint 
 MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
 SLOPE_PRICE = float(__import__("os").environ.get("SP", "0.35"))  # SNR units per row of rise per column: a mild preference for straight
 MAX_TRACE_PPM = float(__import__("os").environ.get("MP", "30"))  # a sharper photo is traced at half its resolution (then snapped at full)
+MAX_PARALLAX = np.tan(np.radians(60))  # the wall's far edge is at most this many depths away
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 WALL_BONUS = float(__import__("os").environ.get("WB", "1.0"))
-WARDING_PX = 2.0  # a flat path this close (px) to a warding line gets no support from it
+WARDING_PX = 1.25  # a flat path this close (px) to a warding line gets no support from it
 WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
+STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -94,6 +96,7 @@ class Raster:
     gy: np.ndarray
     noise: float  # robust gradient noise, same unit
     ppm: float  # raster px per mm (the photo's, or half of it on a reduced photo)
+    step: np.ndarray  # (C, R) bool: the photo looks like a step here, not a thin line (a scratch)
 
 
 def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> Raster:
@@ -123,7 +126,13 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     gy = np.gradient(img, d, axis=1)
     med = np.median(gy)
     noise = float(1.4826 * np.median(np.abs(gy - med)) + 1e-6)
-    return Raster(xs, ys, gx, gy, noise, ppm)
+    # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
+    # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
+    k = STEP_SPAN_PX
+    pad = np.pad(img, ((0, 0), (k, k)), mode="edge")
+    lo, hi = pad[:, :-2 * k], pad[:, 2 * k:]
+    step = np.abs(hi - lo) >= STEP_MONOTONE * (np.abs(hi - img) + np.abs(img - lo))
+    return Raster(xs, ys, gx, gy, noise, ppm, step)
 
 
 def _shift_rows(a: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -182,11 +191,14 @@ def edge_search(
     x_range: tuple[float, float] | None = None,
     split_x: float | None = None,
     depth_beyond: float | None = None,
+    open_tip: bool = False,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
 
     ``split_x``: beyond it the walls are ``depth_beyond`` high and either polarity counts (a
-    track's division, where the groove goes through and shows the table).
+    track's division, where the groove goes through and shows the table). ``open_tip``: the
+    curve runs out of the blade's tip (a groove): there its floor's end, shifted by the
+    parallax, uncovers the table, so near the tip either polarity counts too.
 
     ``face`` +1 where the key's face lies above the curve (+y), -1 below; ``wall_depth`` mm: the
     height of the wall under the curve (blade thickness, or a groove's depth). The support is
@@ -205,6 +217,12 @@ def edge_search(
         if sel.any():
             dxw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
             dyw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
+    # No usable photo of a key is taken at more than ~60 degrees of tilt: a camera estimate that
+    # implies more (a nearly frontal view's ill-conditioned focal length) is capped there.
+    depths = np.where(beyond, depth_beyond if depth_beyond is not None else wall_depth, wall_depth)
+    norm = np.hypot(dxw, dyw)
+    cap = np.minimum(1.0, MAX_PARALLAX * depths / np.maximum(norm, 1e-9))
+    dxw, dyw = dxw * cap, dyw * cap
     out = -face  # the outward direction along y
     reach = float(np.max(np.abs(dxw) * MAX_SLOPE + np.abs(dyw))) + 3.0 / ppm
     lo = band[0] - (reach if out < 0 else 0.0) - 4.0 / ppm
@@ -215,6 +233,8 @@ def edge_search(
     Dx, Dy = np.interp(ras.x, xc, dxw), np.interp(ras.x, xc, dyw)
     # beyond the split the table shows through the groove: its shade against the face is anything
     through = ras.x >= split_x if split_x is not None else np.zeros(len(ras.x), bool)
+    if open_tip:
+        through |= ras.x >= blank.length - abs(dxw[-1]) - 0.3
     in_band = (ras.y >= band[0]) & (ras.y <= band[1])
     near_ward = np.zeros(R, bool)
     for yw in warding_lines(blank):
@@ -222,6 +242,7 @@ def edge_search(
     K = int(np.floor(MAX_SLOPE + 1e-9))
     shifts = np.arange(-K, K + 1)
     S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+    steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
     for k, m in enumerate(shifts.astype(float)):
         gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
         a = np.abs(gn)
@@ -229,7 +250,10 @@ def edge_search(
         # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
         crest = np.zeros_like(a, bool)
         crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
-        toward = np.where(crest, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+        # ... and only an edge running along the path: one crossing it at a slant (the floor's
+        # end at a groove's tip, a warding band meeting a flank) is not this curve.
+        along = steep_ok & ras.step
+        toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
         # The wall's far edge: its position follows from an estimated camera, so it is credited
         # anywhere within a pixel or two of where it is expected.
         far = np.minimum(a / ras.noise, SUPPORT_CAP)

@@ -212,7 +212,10 @@ def test_earlier_outputs_survive_a_failed_run(case, cli_env):
     assert {p.name: p.read_bytes() for p in case["out"].iterdir()} == before
 
 
-def test_auto_all_refuses_a_track_blank_in_one_line(case, cli_env):
-    ann = write_ann(case, {"blank": "TRK-A"})
-    r = run([case["photo"], ann, "-o", case["out"], "--blank-file", case["blank_file"], "--auto", "all"], cli_env)
-    assert_refused(r, "--auto all", "TRK-A", "cannot be found automatically", out=case["out"])
+def test_auto_curves_trace_a_track_blank(case, cli_env):
+    ann = write_ann(case, {"blank": "TRK-A", "corners": case["ann"]["corners"]})
+    r = run([case["photo"], ann, "-o", case["out"], "--blank-file", case["blank_file"], "--auto", "curves"], cli_env)
+    assert r.returncode == 0, r.stderr
+    assert "lower found without clicks" in r.stdout and "upper found without clicks" in r.stdout
+    vision = json.loads((case["out"] / "report.json").read_text())["vision"]
+    assert {a["method"] for a in vision["auto"].values()} == {"trace"}

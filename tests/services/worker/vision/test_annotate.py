@@ -125,9 +125,23 @@ def test_auto_curves_find_a_coded_edge_from_the_corners_alone(name, seed):
     assert dev < 0.15
 
 
-def test_auto_curves_refuse_a_track_blank():
+def test_auto_curves_trace_a_track_blank_from_the_corners_alone():
     blank = BLANKS["TRK-A"]
     sc = render(blank, 23, size=SIZE, ppm=PPM)
     bare = Annotations(blank=blank.name, corners={k: tuple(map(float, v)) for k, v in sc.clicked_corners.items()})
-    with pytest.raises(UserError, match="bitting specification"):
-        improve_annotations(sc.image, bare, blank, auto_curves=True)
+    found, rep = improve_annotations(sc.image, bare, blank, auto_curves=True)
+    assert set(rep["auto"]) == {"lower", "upper"}
+    assert all(a["method"] == "trace" for a in rep["auto"].values())
+    assert rep["bitting"] is None
+    from tests.services.worker.vision.scene import curve_deviation
+
+    corners = found.corners.model_dump()
+    for name in ("lower", "upper"):
+        dev = curve_deviation(corners, np.array(getattr(found.curves, name)), blank, sc.x, sc.truth[name])
+        assert dev < 0.15, (name, dev)
+
+
+def test_only_a_blank_too_narrow_to_search_is_refused():
+    narrow = BLANKS["TRK-A"].model_copy(update={"width": 0.8})
+    with pytest.raises(UserError, match="too narrow"):
+        improve_annotations(np.zeros((90, 120, 3), np.uint8), Annotations(blank="TRK-A"), narrow, auto_curves=True)

@@ -12,7 +12,6 @@ from services.worker.synth.scene import synthesize
 from services.worker.vision.annotate import improve_annotations
 from services.worker.vision.autocorners import find_corners, outline_model
 from services.worker.vision.confidence import LOW
-from shared.errors import UserError
 from shared.schemas.annotations import Annotations
 from tests.services.worker.reconstruct.conftest import seeded_blanks
 
@@ -57,7 +56,10 @@ def test_auto_all_from_the_blank_alone_reports_corners_and_review():
     json.dumps(rep)  # JSON-ready
 
 
-def test_auto_all_refuses_blanks_whose_curves_cannot_be_found():
+def test_auto_all_serves_a_track_blank_too():
     blank, _, image = _photo("TRK-A", 4104, 0.0)
-    with pytest.raises(UserError, match="cannot be found automatically"):
-        improve_annotations(image, Annotations(blank="TRK-A"), blank, auto_corners=True)
+    better, rep = improve_annotations(image, Annotations(blank="TRK-A"), blank, auto_corners=True)
+    assert rep["auto_corners"]["corners"].keys() == {"O", "P", "R", "Q"}
+    assert set(rep["auto"]) == {"lower", "upper"} and better.curves.lower and better.curves.upper
+    assert isinstance(rep["needs_review"], bool)
+    json.dumps(rep)

@@ -1,0 +1,107 @@
+"""Automatic curves without a code: the traced path through the rectified blade, for every cut."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from services.worker.synth.scene import synthesize
+from services.worker.vision.annotate import improve_annotations
+from services.worker.vision.autocurves import curve_band, trace_curves
+from services.worker.vision.confidence import LOW
+from services.worker.vision.edges import homography, to_gray
+from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
+from services.worker.vision.trace import warding_lines
+from shared.schemas.annotations import Annotations
+from shared.schemas.blank import Cut
+from tests.services.worker.reconstruct.conftest import seeded_blanks
+from tests.services.worker.vision.scene import curve_deviation, render
+
+BLANKS = seeded_blanks()
+SIZE, PPM = (1200, 900), 13.5
+
+
+def _traced_error_px(found: dict, scene, blank, ppm: float) -> dict:
+    out = {}
+    for name, (mm, _) in found.items():
+        truth = np.interp(mm[:, 0], scene.x, scene.truth[name])
+        out[name] = float(np.max(np.abs(mm[:, 1] - truth)) * ppm)
+    return out
+
+
+def test_warding_lines_are_the_breaks_of_the_profiles_top():
+    assert warding_lines(BLANKS["KW1"]).tolist() == [0.5, 5.1, 5.4, 6.2, 6.5]
+    assert len(warding_lines(BLANKS["DBL-A"])) == 0  # no profile: a plain face
+
+
+def test_search_bands_follow_the_cut_type():
+    kw1, dbl, trk = BLANKS["KW1"], BLANKS["DBL-A"], BLANKS["TRK-A"]
+    lo, hi = curve_band(kw1, "upper")
+    assert lo < min(kw1.bitting.depths) and hi > kw1.width  # deepest root .. full width
+    up, low = curve_band(dbl, "upper"), curve_band(dbl, "lower")
+    assert low[0] < 0 < low[1] < dbl.width / 2 < up[0] < dbl.width < up[1]  # each edge keeps its half
+    a, b = curve_band(trk, "lower")
+    assert 0 < a < b < trk.width and curve_band(trk, "upper") == (a, b)  # off the blade's edges
+
+
+@pytest.mark.parametrize("seed", [31, 32])
+def test_a_track_is_traced_to_the_pixel_from_the_corners(seed):
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, seed, size=SIZE, ppm=PPM)
+    found = trace_curves(to_gray(sc.image), blank, sc.corners)
+    assert set(found) == {"lower", "upper"}
+    H = homography(blade_frame(blank), corners_array(sc.corners))
+    err = _traced_error_px(found, sc, blank, px_per_mm(H, blank))
+    assert max(err.values()) < 3.0, err
+    for _, info in found.values():
+        assert info["method"] == "trace" and info["confidence"] > 0.5, info
+    lower, upper = found["lower"][0], found["upper"][0]
+    assert np.all(np.interp(lower[:, 0], upper[:, 0], upper[:, 1]) >= lower[:, 1])  # never crossed
+    assert lower[0, 0] == 0.0 and lower[-1, 0] == blank.length  # carried on to both ends
+
+
+def test_an_uncoded_edge_is_traced_like_a_coded_one_is_decoded():
+    coded = BLANKS["KW1"]
+    blank = coded.model_copy(update={"bitting": None})
+    sc = render(coded, 33, size=SIZE, ppm=PPM)
+    found = trace_curves(to_gray(sc.image), blank, sc.corners)
+    H = homography(blade_frame(blank), corners_array(sc.corners))
+    err = _traced_error_px(found, sc, blank, px_per_mm(H, blank))
+    assert err["upper"] < 3.0, err
+
+
+def test_a_photo_without_the_key_gives_a_low_confidence():
+    blank = BLANKS["TRK-A"]
+    sc = render(blank, 35, size=SIZE, ppm=PPM)
+    flat = np.full_like(sc.image, 128)
+    found = trace_curves(to_gray(flat), blank, sc.corners)
+    assert all(info["confidence"] < LOW for _, info in found.values())
+
+
+@pytest.mark.parametrize("name,seed,tilt", [("TRK-C", 4201, 12.0), ("DBL-A", 4202, 20.0)])
+def test_auto_curves_for_uncoded_blanks_are_accurate_or_flagged(name, seed, tilt):
+    blank = BLANKS[name]
+    syn = synthesize(blank, seed, (1600, 1200), tilt_deg=tilt)
+    image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    bare = Annotations(blank=name, corners=syn.annotations["corners"])
+    better, rep = improve_annotations(image, bare, blank, auto_curves=True)
+    assert set(rep["auto"]) == set(blank.cut.curves)
+    assert all(a["method"] == "trace" and 0 <= a["confidence"] <= 1 for a in rep["auto"].values())
+    json.dumps(rep)
+    corners = better.corners.model_dump()
+    x = np.asarray(syn.truth["x"])
+    dev = max(curve_deviation(corners, np.array(getattr(better.curves, n)), blank, x, np.asarray(syn.truth[n]))
+              for n in blank.cut.curves)
+    assert dev <= 0.12 or rep["needs_review"], dev  # within the 1600x1200 bound, or a person looks
+
+
+def test_a_double_edge_keeps_each_curve_on_its_own_edge():
+    blank = BLANKS["DBL-A"]
+    assert blank.cut is Cut.double_edge and blank.bitting is None
+    syn = synthesize(blank, 4203, (1600, 1200), tilt_deg=5.0)
+    image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    found = trace_curves(to_gray(image), blank, syn.truth["corners_px"])
+    assert np.all(found["lower"][0][:, 1] < blank.width / 2) and np.all(found["upper"][0][:, 1] > blank.width / 2)
