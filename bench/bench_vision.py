@@ -32,6 +32,7 @@ from services.worker.synth.scene import synthesize  # noqa: E402
 from services.worker.vision.annotate import improve_annotations  # noqa: E402
 from services.worker.vision.autocorners import find_corners  # noqa: E402
 from services.worker.vision.confidence import LOW  # noqa: E402
+from shared.errors import UserError  # noqa: E402
 from shared.schemas.annotations import Annotations, parse_annotations  # noqa: E402
 from shared.schemas.blank import BlankSpec, Cut  # noqa: E402
 
@@ -50,6 +51,33 @@ def _dev(ann, blank, size, truth) -> float:
     p = plan(ann, blank, size, ReconstructOptions(), {})
     cj = {"x": p.curves.x.tolist(), **{n: getattr(p.curves, n).tolist() for n in blank.cut.curves}}
     return max_curve_deviation(cj, truth)
+
+
+def _auto_kind(blank: BlankSpec) -> str:
+    """How automatic curves find this blank's curves: the kinds the benchmark reports apart."""
+    if blank.cut is Cut.track:
+        return "track"
+    if blank.bitting is not None and blank.cut is Cut.edge:
+        return "coded edge"
+    return "double edge" if blank.cut is Cut.double_edge else "uncoded edge"
+
+
+def _auto_rows(results: dict) -> list[str]:
+    """Automatic curves per kind of blank and per seed set: within the bounds, and flagged."""
+    rows = []
+    for key, label in (("new", "hold-out"), ("dev", "development")):
+        for kind in ("track", "double edge", "uncoded edge", "coded edge"):
+            rs = [r for r in results[key] if r.get("auto_kind") == kind]
+            if not rs:
+                continue
+            inside = sum(r["auto_mm"] <= BOUND_MM[r["case"].size] for r in rs)
+            flag = sum(r["auto_review"] for r in rs if r["auto_mm"] > BOUND_MM[r["case"].size])
+            med = statistics.median(r["auto_mm"] for r in rs)
+            rows.append(
+                f"| automatic curves, {kind} ({label} seeds, both sizes) within the bounds | {inside} of {len(rs)} "
+                f"(median max deviation {med:.3f} mm; outside flagged {flag} of {len(rs) - inside}) | >= 90%, all "
+                f"outside flagged | {'pass' if inside >= 0.9 * len(rs) and flag == len(rs) - inside else '**FAIL**'} |")
+    return rows
 
 
 def _auto_corner_case(out: dict, image, syn, blank: BlankSpec, case) -> None:
@@ -94,13 +122,17 @@ def run_case(case, blank: BlankSpec, auto_corners: bool = False) -> dict:
     }
     if rep["bitting"] is not None and blank.cut is Cut.edge:
         out["code_ok"] = rep["bitting"]["upper"]["code"] == syn.truth["code"]["upper"]
-        # automatic curves: the corners as clicked, no curve clicks at all
-        bare = Annotations(blank=blank.name, corners=syn.annotations["corners"])
-        t0 = time.perf_counter()
+    # automatic curves (every blank): the corners as clicked, no curve clicks at all
+    bare = Annotations(blank=blank.name, corners=syn.annotations["corners"])
+    t0 = time.perf_counter()
+    out["auto_kind"] = _auto_kind(blank)
+    try:
         auto, arep = improve_annotations(image, bare, blank, auto_curves=True)
-        out["auto_s"] = time.perf_counter() - t0
         out["auto_mm"] = _dev(auto, blank, case.size, syn.truth)
         out["auto_review"] = arep["needs_review"]
+    except UserError:  # the found curves refused by the pipeline: outside, and not flagged
+        out["auto_mm"], out["auto_review"] = float("inf"), False
+    out["auto_s"] = time.perf_counter() - t0
     if auto_corners:
         _auto_corner_case(out, image, syn, blank, case)
     return out
@@ -163,7 +195,7 @@ def main() -> int:
     code_rate = sum(r["code_ok"] for r in codes) / len(codes) if codes else float("nan")
     codes_big = [r for r in every if r["code_ok"] is not None and r["case"].size == (4000, 3000)]
     code_rate_big = sum(r["code_ok"] for r in codes_big) / len(codes_big) if codes_big else float("nan")
-    autos = [r for r in every if "auto_mm" in r]
+    autos = [r for r in every if r.get("auto_kind") == "coded edge"]
     auto_in = sum(r["auto_mm"] <= BOUND_MM[r["case"].size] for r in autos)
     auto_flag = sum(r["auto_review"] for r in autos if r["auto_mm"] > BOUND_MM[r["case"].size])
     big = [r for r in every if r["case"].size == (4000, 3000)]
@@ -180,7 +212,18 @@ def main() -> int:
         f"| automatic curves (`--auto curves`, coded edge cuts only) within the bounds | {auto_in} of {len(autos)} | >= 90% | {'pass' if autos and auto_in >= 0.9 * len(autos) else '**FAIL**'} |",
         f"| ... automatic curves outside the bounds flagged for review | {auto_flag} of {len(autos) - auto_in} | all | {'pass' if auto_flag == len(autos) - auto_in else '**FAIL**'} |",
         f"| ... automatic curves, median time per photo (both sizes) | {statistics.median(r['auto_s'] for r in autos) if autos else float('nan'):.2f} s | - | - |",
-        "| automatic curves for track keys and uncoded blanks | not implemented | - | **FAIL** |",
+    ]
+    lines += _auto_rows(results)
+    all_autos = [r for r in every if "auto_mm" in r]
+    all_in = sum(r["auto_mm"] <= BOUND_MM[r["case"].size] for r in all_autos)
+    all_flag = sum(r["auto_review"] for r in all_autos if r["auto_mm"] > BOUND_MM[r["case"].size])
+    big_auto = [r["auto_s"] for r in all_autos if r["case"].size == (4000, 3000)]
+    lines += [
+        f"| automatic curves, every blank (both seed sets, both sizes) within the bounds | {all_in} of {len(all_autos)} "
+        f"(outside flagged {all_flag} of {len(all_autos) - all_in}) | >= 90%, all outside flagged | "
+        f"{'pass' if all_in >= 0.9 * len(all_autos) and all_flag == len(all_autos) - all_in else '**FAIL**'} |",
+        f"| ... automatic curves + refinement + decode per 12 MP photo, every blank (median) | "
+        f"{statistics.median(big_auto):.2f} s | - | - |" if big_auto else "",
     ]
     acs = [r for r in every if "ac_px" in r]
     ac_in = sum(r["ac_px"] <= 3.0 for r in acs)
