@@ -50,12 +50,13 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
     return out
 
 
-def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
+def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict, dict]:
     """Annotations whose curves are found in the photo (in the refined corners).
 
     A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
     other curve (tracks, uncoded edges) is traced as the best path through the rectified blade.
-    Either is then snapped to the photo by the refinement, like clicks.
+    Either is then snapped to the photo by the refinement, like clicks. Also returns the code's
+    edges (name -> (n, 2) mm on the 0.02 mm grid, in the refined corners) for ``_prefer_code``.
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
     from services.worker.vision.refine import blade_frame, corners_array
@@ -70,13 +71,54 @@ def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) 
         found = {}
         for name in blank.cut.curves:
             _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
-            found[name] = (edge_mm[::5], {"method": "code", **meta})
+            found[name] = (edge_mm, {"method": "code", **meta})
     else:
         found = trace_curves(gray, blank, cr.corners)
+    models = {n: mm for n, (mm, meta) in found.items() if meta["method"] == "code"}
     for name, (edge_mm, meta) in found.items():
         curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
         info[name] = meta
-    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
+    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info, models
+
+
+def _prefer_code(snapped_px: np.ndarray, model_mm: np.ndarray, blank: BlankSpec, corners: dict) -> tuple[list, float]:
+    """A coded edge: the code's exact edge where the photo agrees with it, the photo's elsewhere.
+
+    A code machine cuts the code's exact shape, so where the snapped edge lies within the snap's
+    own noise (``AGREE_PX``) of the code's edge the code's is the better estimate of it; where
+    the photo shows the edge clearly elsewhere over a stretch (wear, a hand-filed key, a cut
+    the code search got wrong) the photo wins there. Returns the points (px) and the length
+    (mm) over which the photo overrode the code.
+    """
+    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    ppm = px_per_mm(H, blank)
+    mm = apply_h(np.linalg.inv(H), np.asarray(snapped_px, float))
+    mm = mm[np.argsort(mm[:, 0], kind="stable")]
+    x, ym = model_mm[:, 0], model_mm[:, 1]
+    ys = np.interp(x, mm[:, 0], mm[:, 1])
+    off = np.abs(ys - ym) > AGREE_PX / ppm
+    # only runs long enough to be an edge, not the snap's noise at a kink
+    keep = np.zeros_like(off)
+    i = 0
+    while i < len(off):
+        if off[i]:
+            j = i
+            while j + 1 < len(off) and off[j + 1]:
+                j += 1
+            if x[j] - x[i] >= OVERRIDE_MM:
+                keep[i:j + 1] = True
+            i = j + 1
+        else:
+            i += 1
+    y = np.where(keep, ys, ym)
+    step = float(np.median(np.diff(x))) if len(x) > 1 else 0.0
+    return [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, y]))], round(float(keep.sum() * step), 3)
+
+
+AGREE_PX = 4.0  # the snap's own noise on a coded edge (px): closer than this, the code's edge stands
+OVERRIDE_MM = 0.5  # the photo overrides the code only over a stretch at least this long
 
 
 def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
@@ -173,7 +215,7 @@ def improve_annotations(
     if auto_corners:
         annotations, report["auto_corners"] = _auto_corners(image, annotations, blank)
     if auto_curves:
-        annotations, report["auto"] = _auto_curves(image, annotations, blank)
+        annotations, report["auto"], models = _auto_curves(image, annotations, blank)
         refine = True
     raw_plan = _grid_curves(annotations, blank, size)  # validates the (person's) annotations
     current = annotations
@@ -195,6 +237,12 @@ def improve_annotations(
             }
         if auto_curves and blank.cut is Cut.track:
             new_curves = _keep_track_order(new_curves, blank, cr.corners)
+        for name, model in (models if auto_curves else {}).items():
+            new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)
+            a = report["auto"][name]
+            a["photo_overrides_code_mm"] = over
+            if over > 0:  # the key is not its code's exact shape somewhere: a person should look
+                a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
         current = Annotations(
             blank=annotations.blank,
             corners={n: cr.corners[n] for n in CORNER_NAMES},
