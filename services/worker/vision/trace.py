@@ -153,6 +153,7 @@ class EdgeSearch:
     wall: np.ndarray  # (C, 2) mm: the parallax (dx, dy) of the wall's far edge, per column
     out: float  # +1: beyond the face is +y
     split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
+    A: np.ndarray | None = None  # (2K+1, C, R) |gradient| across a path of each slope
 
     def wall_edge(self, y: np.ndarray) -> np.ndarray:
         """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
@@ -177,7 +178,28 @@ class EdgeSearch:
 
     def solve(self, pol: float, bias: np.ndarray | None = None) -> Trace:
         rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias)
-        return Trace(self.raster.x, self.raster.y[rows], sup, margin, pol, score)
+        return Trace(self.raster.x, self._subrow(rows), sup, margin, pol, score)
+
+    def _subrow(self, rows: np.ndarray) -> np.ndarray:
+        """y (C,) mm of a path with each row moved to its gradient crest's sub-row position."""
+        y = self.raster.y[rows]
+        if self.A is None or len(rows) < 3:
+            return y
+        R = self.A.shape[2]
+        m = np.gradient(rows.astype(float))  # rows per column: the path's slope
+        k = np.clip(np.round(m).astype(int) + len(self.shifts) // 2, 0, len(self.shifts) - 1)
+        c = np.arange(len(rows))
+        r = np.clip(rows, 1, R - 2)
+        a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
+        den = a0 - 2 * a1 + a2
+        frac = np.where(den < -1e-9, 0.5 * (a0 - a2) / np.where(den < -1e-9, den, -1.0), 0.0)
+        frac = np.clip(frac, -0.5, 0.5)
+        d = self.raster.y[1] - self.raster.y[0]
+        y = self.raster.y[r] + frac * d
+        # a lone column off its neighbours (a noise crest beside a faint edge) is not the edge:
+        # a 3-point median removes it and leaves every monotone run, and so every flank, as it is
+        y[1:-1] = np.median(np.stack([y[:-2], y[1:-1], y[2:]]), axis=0)
+        return y
 
 
 def edge_search(
@@ -242,10 +264,12 @@ def edge_search(
     K = int(np.floor(MAX_SLOPE + 1e-9))
     shifts = np.arange(-K, K + 1)
     S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+    A = np.empty((len(shifts), C, R), np.float32)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
     for k, m in enumerate(shifts.astype(float)):
         gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
         a = np.abs(gn)
+        A[k] = a
         # Only the crest of the gradient across the path supports it: capped support would
         # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
         crest = np.zeros_like(a, bool)
@@ -270,7 +294,7 @@ def edge_search(
             s[:, ~in_band] = -1e3
             S[pol][k] = s
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
-    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split)
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A)
 
 
 def trace_edge(gray, H, ppm, blank, band, face, wall_depth, x_range=None, polarity=None) -> Trace:
