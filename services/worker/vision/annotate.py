@@ -50,21 +50,18 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
     return out
 
 
-def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict, dict]:
+def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, cr) -> tuple[Annotations, dict, dict]:
     """Annotations whose curves are found in the photo (in the refined corners).
 
     A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
     other curve (tracks, uncoded edges) is traced as the best path through the rectified blade.
-    Either is then snapped to the photo by the refinement, like clicks. Also returns the code's
+    Either is then snapped to the photo by the refinement, like clicks; ``cr`` is the corners'
+    refinement (``refine_corners``), shared with the refinement step. Also returns the code's
     edges (name -> (n, 2) mm on the 0.02 mm grid, in the refined corners) for ``_prefer_code``.
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
     from services.worker.vision.refine import blade_frame, corners_array
 
-    if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
-        raise UserError("automatic curves need the four corners O, P, R, Q (or ask for automatic corners too)")
-    gray = to_gray(image)
-    cr = refine_corners(gray, blank, annotations.corners.model_dump())
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info = {}, {}
     if blank.bitting is not None and blank.cut is not Cut.track:
@@ -215,14 +212,19 @@ def improve_annotations(
     if auto_corners:
         annotations, report["auto_corners"] = _auto_corners(image, annotations, blank)
     if auto_curves:
-        annotations, report["auto"], models = _auto_curves(image, annotations, blank)
+        if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
+            raise UserError("automatic curves need the four corners O, P, R, Q (or ask for automatic corners too)")
+        gray = to_gray(image)
+        auto_cr = refine_corners(gray, blank, annotations.corners.model_dump())
+        annotations, report["auto"], models = _auto_curves(gray, annotations, blank, auto_cr)
         refine = True
     raw_plan = _grid_curves(annotations, blank, size)  # validates the (person's) annotations
     current = annotations
     if refine:
-        gray = to_gray(image)
+        if not auto_curves:
+            gray = to_gray(image)
         corners = current.corners.model_dump()
-        cr = refine_corners(gray, blank, corners)
+        cr = auto_cr if auto_curves else refine_corners(gray, blank, corners)
         new_curves = {}
         curve_info = {}
         for name in blank.cut.curves:
