@@ -28,8 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="use the clicks as they are (default: snap corners and curves to the photo's edges)")
     p.add_argument("--auto", choices=["curves", "all"], default=None,
-                   help="curves: find a coded blank's cut edge without clicks (the annotations need "
-                   "only the blank and the corners); all: find the corners too (only the blank)")
+                   help="curves: find the cut's curves without clicks, for any blank (a coded blank's "
+                   "best-supported code, otherwise a traced edge; the annotations need only the blank "
+                   "and the corners); all: find the corners too (only the blank)")
     p.add_argument("--snap-to-code", action="store_true",
                    help="rebuild a coded blank's edge from its decoded bitting at the exact depths")
     p.set_defaults(func=cmd_reconstruct)

@@ -200,22 +200,21 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
         pol = max((1.0, -1.0), key=lambda p: sum(es.path(p)[1] for es in searches.values()))
         return {n: es.solve(pol) for n, es in searches.items()}
     # The groove's two edges must not cross, nor run into the wall that shows under the other:
-    # trace one freely and the other beyond it, both ways round; keep the one whose free curve
-    # also stays clear of the other's wall, then the best supported.
+    # trace one freely and the other beyond it, both ways round and with either polarity; keep
+    # the one whose free curve also stays clear of the other's wall, then the best supported.
     lo, up = searches["lower"], searches["upper"]
     options = []
-    for pol in (1.0, -1.0):  # lower first, upper beyond it: picks the polarity
+    for pol in (1.0, -1.0):
         yl, sl, _ = lo.path(pol)
         bu = up.bias_between(below=lo.wall_edge(yl) + GROOVE_MIN_MM)
         yu, su, _ = up.path(pol, bu)
         clash = float(np.mean(yl > up.wall_edge(yu) - GROOVE_MIN_MM))
         options.append(((clash > 0.02, -(sl + su)), pol, None, bu))
-    pol = min(options, key=lambda o: o[0])[1]
-    yu, su, _ = up.path(pol)  # and the other way round, with that polarity
-    bl = lo.bias_between(above=up.wall_edge(yu) - GROOVE_MIN_MM)
-    yl, sl, _ = lo.path(pol, bl)
-    clash = float(np.mean(yu < lo.wall_edge(yl) + GROOVE_MIN_MM))
-    options.append(((clash > 0.02, -(sl + su)), pol, bl, None))
+        yu, su, _ = up.path(pol)
+        bl = lo.bias_between(above=up.wall_edge(yu) - GROOVE_MIN_MM)
+        yl, sl, _ = lo.path(pol, bl)
+        clash = float(np.mean(yu < lo.wall_edge(yl) + GROOVE_MIN_MM))
+        options.append(((clash > 0.02, -(sl + su)), pol, bl, None))
     _, pol, bl, bu = min(options, key=lambda o: o[0])
     return {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
 
