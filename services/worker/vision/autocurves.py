@@ -161,6 +161,7 @@ EDGE_TOL_MM = 0.15  # the corners' own uncertainty: a curve may reach this far p
 CUT_MIN_FRAC = 0.25  # an uncoded edge cut leaves at least this much of the blade's width
 TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's edges (and the walls)
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
+WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
@@ -203,18 +204,22 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     # trace one freely and the other beyond it, both ways round and with either polarity; keep
     # the one whose free curve also stays clear of the other's wall, then the best supported.
     lo, up = searches["lower"], searches["upper"]
-    options = []
-    for pol in (1.0, -1.0):
+
+    def orders(pol) -> list:
+        out = []
         yl, sl, _ = lo.path(pol)
         bu = up.bias_between(below=lo.wall_edge(yl) + GROOVE_MIN_MM)
         yu, su, _ = up.path(pol, bu)
         clash = float(np.mean(yl > up.wall_edge(yu) - GROOVE_MIN_MM))
-        options.append(((clash > 0.02, -(sl + su)), pol, None, bu))
+        out.append(((clash > 0.02, -(sl + su)), pol, None, bu))
         yu, su, _ = up.path(pol)
         bl = lo.bias_between(above=up.wall_edge(yu) - GROOVE_MIN_MM)
         yl, sl, _ = lo.path(pol, bl)
         clash = float(np.mean(yu < lo.wall_edge(yl) + GROOVE_MIN_MM))
-        options.append(((clash > 0.02, -(sl + su)), pol, bl, None))
+        out.append(((clash > 0.02, -(sl + su)), pol, bl, None))
+        return out
+
+    options = orders(1.0) + orders(-1.0)
     _, pol, bl, bu = min(options, key=lambda o: o[0])
     return {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
 
@@ -266,10 +271,17 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         x, y = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end)
         margin = float(np.percentile(mar, 5))
         support = float(np.mean(sup))
-        conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1))
+        # The weakest stretch: a path can cross a short gap in the edge on its neighbours' word,
+        # not a long one (and the ends are carried on from the last stretches traced).
+        win = max(1, int(round(WEAK_RUN_MM / max(float(np.median(np.diff(parts[0].x))), 1e-9))))
+        weakest = float(np.min(np.convolve(np.clip(sup, 0, None), np.ones(win) / win, mode="valid"))) \
+            if len(sup) >= win else float(np.mean(sup))
+        conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
+                     * np.clip(weakest / WEAK_RUN_SNR, 0, 1))
         out[n] = (np.column_stack([x, y]), {
-            "method": "trace", "support": round(support, 3), "margin": round(margin, 3),
-            "polarity": [int(t.polarity) for t in parts], "confidence": round(conf, 3),
+            "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
+            "margin": round(margin, 3), "polarity": [int(t.polarity) for t in parts],
+            "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:
         lo, up = out["lower"][0], out["upper"][0]
