@@ -197,9 +197,8 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
                                wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
                 for n in blank.cut.curves}
-    if blank.cut is not Cut.track:
-        pol = max((1.0, -1.0), key=lambda p: sum(es.path(p)[1] for es in searches.values()))
-        return {n: es.solve(pol) for n, es in searches.items()}
+    if blank.cut is not Cut.track:  # against the table, whose shade may change behind the key
+        return {n: es.solve_switching() for n, es in searches.items()}
     # The groove's two edges must not cross, nor run into the wall that shows under the other:
     # trace one freely and the other beyond it, both ways round and with either polarity; keep
     # the one whose free curve also stays clear of the other's wall, then the best supported.

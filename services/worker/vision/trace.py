@@ -40,6 +40,7 @@ WALL_BONUS = float(__import__("os").environ.get("WB", "1.0"))
 WARDING_PX = 1.25  # a flat path this close (px) to a warding line gets no support from it
 WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
 STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
+SWITCH_PRICE = 15.0  # SNR units for the path's polarity to change (the background behind it)
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -180,6 +181,19 @@ class EdgeSearch:
         rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias)
         return Trace(self.raster.x, self._subrow(rows), sup, margin, pol, score)
 
+    def solve_switching(self) -> Trace:
+        """The best path when the polarity may change along it (at ``SWITCH_PRICE``): the edge of
+        a key against a table whose shade changes behind it (a white card, a dark cloth)."""
+        R = len(self.raster.y)
+        K = len(self.shifts) // 2
+        gap = np.full((len(self.shifts), len(self.raster.x), K + 1), -1e3, np.float32)
+        S2 = np.concatenate([self.S[1.0], gap, self.S[-1.0]], axis=2)
+        rows, sup, margin, score = _solve(S2, self.shifts, None, layer=R)
+        pol = np.where(rows < R, 1.0, -1.0)
+        phys = np.where(rows < R, rows, rows - R - (K + 1))
+        pmain = float(np.sign(np.sum(pol)) or 1.0)
+        return Trace(self.raster.x, self._subrow(phys), sup, margin, pmain, score)
+
     def _subrow(self, rows: np.ndarray) -> np.ndarray:
         """y (C,) mm of a path with each row moved to its gradient crest's sub-row position."""
         y = self.raster.y[rows]
@@ -304,28 +318,47 @@ def trace_edge(gray, H, ppm, blank, band, face, wall_depth, x_range=None, polari
     return es.solve(pol)
 
 
-def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Forward max-sum over columns: best total arriving at (c, r), and the slope index taken."""
+def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
+             layer: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Forward max-sum over columns: best total arriving at (c, r), the slope index taken, and
+    (with two polarity layers stacked, ``layer`` rows each plus a gap) where the path switched."""
     nk, C, R = S.shape
     price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)[:, None]
     K = int(np.max(np.abs(shifts)))
     neg = np.float32(-1e9)
     F = np.empty((C, R), np.float32)
     arg = np.zeros((C, R), np.int8)
+    sw = np.zeros((C, R), bool) if layer is not None else None
     F[0] = S[K, 0] + (bias[0] if bias is not None else 0)  # the first column: as if arriving flat
     pad = np.full(R + 2 * K, neg, np.float32)
     take = K - shifts[:, None] + np.arange(R)[None, :]  # arriving at r with shift d: from r - d
     rows = np.arange(R)
+    mirror = _mirror(R, layer) if layer is not None else None
     for c in range(1, C):
-        pad[K:K + R] = F[c - 1] if bias is None else F[c - 1] + bias[c]
+        prev = F[c - 1]
+        if mirror is not None:
+            alt = prev[mirror] - SWITCH_PRICE
+            sw[c] = alt > prev
+            prev = np.maximum(prev, alt)
+        pad[K:K + R] = prev if bias is None else prev + bias[c]
         cand = pad[take] - price + S[:, c, :]
         j = np.argmax(cand, axis=0)
         arg[c] = j
         F[c] = cand[j, rows]
-    return F, arg
+    return F, arg, sw
 
 
-def _backtrack(S, shifts, F, arg, bias) -> tuple[np.ndarray, np.ndarray]:
+def _mirror(R: int, layer: int) -> np.ndarray:
+    """For stacked layers (rows 0..layer-1, a gap, then the other layer): each row's twin."""
+    gap = R - 2 * layer
+    m = np.arange(R)
+    m[:layer] = np.arange(layer) + layer + gap
+    m[layer + gap:] = np.arange(layer)
+    m[layer:layer + gap] = np.arange(layer, layer + gap)
+    return m
+
+
+def _backtrack(S, shifts, F, arg, bias, sw=None, mirror=None) -> tuple[np.ndarray, np.ndarray]:
     """The best path's rows (C,) and the support it collected at each column (C,)."""
     C = S.shape[1]
     K = int(np.max(np.abs(shifts)))
@@ -337,18 +370,24 @@ def _backtrack(S, shifts, F, arg, bias) -> tuple[np.ndarray, np.ndarray]:
         k = int(arg[c, r]) if c > 0 else K
         sup[c] = S[k, c, r] + (bias[c, r] if bias is not None else 0)
         r = r - int(shifts[k])
+        if c > 0 and sw is not None and sw[c, r]:
+            r = int(mirror[r])
     return path, sup
 
 
-def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: bool = True):
+def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: bool = True,
+           layer: int | None = None):
     """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,) or
-    None, score). ``bias`` (C, R) is added to every slope's support (-1e3: forbidden)."""
+    None, score). ``bias`` (C, R) is added to every slope's support (-1e3: forbidden). With
+    ``layer``, S holds two polarity layers stacked (see ``_mirror``) and the path may switch
+    between them at ``SWITCH_PRICE``; the rows returned are then the stacked ones."""
     nk, C, R = S.shape
     price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)
     K = int(np.max(np.abs(shifts)))
     neg = np.float32(-1e9)
-    F, arg = _forward(S, shifts, bias)
-    path, sup = _backtrack(S, shifts, F, arg, bias)
+    F, arg, sw = _forward(S, shifts, bias, layer)
+    mirror = _mirror(R, layer) if layer is not None else None
+    path, sup = _backtrack(S, shifts, F, arg, bias, sw, mirror)
     score = float(F[-1].max())
     if not margins:
         return path, sup, None, score
@@ -359,10 +398,12 @@ def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: 
     take = K + shifts[:, None] + np.arange(R)[None, :]  # row r + d, for each slope
     for c in range(C - 2, -1, -1):
         padk[:, K:K + R] = S[:, c + 1, :] + B[c + 1][None, :] + (bias[c + 1][None, :] if bias is not None else 0)
-        B[c] = (padk[ks, take] - price[:, None]).max(axis=0)
+        b = (padk[ks, take] - price[:, None]).max(axis=0)
+        B[c] = b if mirror is None else np.maximum(b, b[mirror] - SWITCH_PRICE)
     total = F + B  # best path through (c, r)
-    rows = np.arange(R)[None, :]
-    away = np.abs(rows - path[:, None]) >= MARGIN_AWAY_PX
+    phys = np.arange(R) if layer is None else np.where(np.arange(R) < layer, np.arange(R), np.arange(R) - (R - layer))
+    p = phys[path]
+    away = np.abs(phys[None, :] - p[:, None]) >= MARGIN_AWAY_PX
     alt = np.where(away, total, neg).max(axis=1)
     margin = np.maximum(score - alt, 0.0)
     return path, sup, margin, score
