@@ -174,11 +174,18 @@ class EdgeSearch:
 
     def path(self, pol, bias: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
         """The best path's y (C,) mm, its score and its support per column (no margins)."""
-        rows, sup, _, score = _solve(self.S[pol], self.shifts, bias, margins=False)
+        rows, sup, _, score = _solve(self.S[pol], self.shifts, bias, margins=False, cache=self._cache(pol, bias))
         return self.raster.y[rows], score, sup
 
+    def _cache(self, pol, bias) -> dict:
+        """Where the forward pass of this polarity and bias is kept (a path, then its solve)."""
+        key = (float(pol), id(bias))
+        if not hasattr(self, "_forwards"):
+            self._forwards = {}
+        return self._forwards.setdefault(key, {"bias": bias})
+
     def solve(self, pol: float, bias: np.ndarray | None = None) -> Trace:
-        rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias)
+        rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias, cache=self._cache(pol, bias))
         return Trace(self.raster.x, self._subrow(rows), sup, margin, pol, score)
 
     def solve_switching(self) -> Trace:
@@ -376,16 +383,22 @@ def _backtrack(S, shifts, F, arg, bias, sw=None, mirror=None) -> tuple[np.ndarra
 
 
 def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: bool = True,
-           layer: int | None = None):
+           layer: int | None = None, cache: dict | None = None):
     """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,) or
     None, score). ``bias`` (C, R) is added to every slope's support (-1e3: forbidden). With
     ``layer``, S holds two polarity layers stacked (see ``_mirror``) and the path may switch
-    between them at ``SWITCH_PRICE``; the rows returned are then the stacked ones."""
+    between them at ``SWITCH_PRICE``; the rows returned are then the stacked ones. ``cache``: a
+    dict keeping the forward pass for a later call with the same S and bias."""
     nk, C, R = S.shape
     price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)
     K = int(np.max(np.abs(shifts)))
     neg = np.float32(-1e9)
-    F, arg, sw = _forward(S, shifts, bias, layer)
+    if cache is not None and "forward" in cache:
+        F, arg, sw = cache["forward"]
+    else:
+        F, arg, sw = _forward(S, shifts, bias, layer)
+        if cache is not None:
+            cache["forward"] = (F, arg, sw)
     mirror = _mirror(R, layer) if layer is not None else None
     path, sup = _backtrack(S, shifts, F, arg, bias, sw, mirror)
     score = float(F[-1].max())
