@@ -1,8 +1,8 @@
 """Trace a face edge along the blade without clicks: an optimal path through the rectified blade.
 
-The blade is resampled from the photo into a raster in the blade frame (a column every photo
-pixel along x, a row every half pixel along y, through the homography of the corners), and the
-edge is the path y(x), one row per column, that collects the most face-edge support: the
+The blade is resampled from the photo into a raster in the blade frame (a column and a row every
+photo pixel, or every other one on a sharp photo, through the homography of the corners), and
+the edge is the path y(x), one row per column, that collects the most face-edge support: the
 gradient across the path (projected on the normal of the path's own slope), towards the face
 with one polarity, in noise units and capped, minus a small price per row of slope. A dynamic
 programme over the columns finds it exactly; forward and backward passes give, at every
@@ -32,11 +32,11 @@ from shared.schemas.blank import BlankSpec
 
 SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
 MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
-SLOPE_PRICE = float(__import__("os").environ.get("SP", "0.35"))  # SNR units per row of rise per column: a mild preference for straight
-MAX_TRACE_PPM = float(__import__("os").environ.get("MP", "30"))  # a sharper photo is traced at half its resolution (then snapped at full)
+SLOPE_PRICE = 0.35  # SNR units per row of rise per column: a mild preference for straight
+MAX_TRACE_PPM = 30.0  # a sharper photo is traced at half its resolution (then snapped at full)
 MAX_PARALLAX = np.tan(np.radians(60))  # the wall's far edge is at most this many depths away
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
-WALL_BONUS = float(__import__("os").environ.get("WB", "1.0"))
+WALL_BONUS = 1.0  # credit for the wall's far edge, relative to the face edge's own
 WARDING_PX = 1.25  # a flat path this close (px) to a warding line gets no support from it
 WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
 STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
@@ -46,11 +46,12 @@ MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this
 
 @dataclass
 class Trace:
-    """A traced edge: ``x``, ``y`` (n,) mm in the blade frame, one point per photo pixel along x.
+    """A traced edge: ``x``, ``y`` (n,) mm in the blade frame, one point per raster column.
 
     ``support`` (n,) capped SNR collected at each column; ``margin`` (n,) by how much (SNR units,
     summed over the path) the best path beats the best one forced at least ``MARGIN_AWAY_PX``
-    away at that column; ``polarity`` +1 where the face is brighter than what lies beyond it.
+    away at that column; ``polarity`` +1 where the face is brighter than what lies beyond it
+    (for a path that may switch, the one it keeps most).
     """
 
     x: np.ndarray
@@ -59,14 +60,6 @@ class Trace:
     margin: np.ndarray
     polarity: float
     score: float
-
-    def summary(self) -> dict:
-        """Per-curve figures for the report: mean support, a low margin, the path's roughness."""
-        return {
-            "support": round(float(np.mean(self.support)), 3),
-            "margin_p05": round(float(np.percentile(self.margin, 5)), 3),
-            "polarity": int(self.polarity),
-        }
 
 
 def warding_lines(blank: BlankSpec) -> np.ndarray:
@@ -316,13 +309,6 @@ def edge_search(
             S[pol][k] = s
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
     return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A)
-
-
-def trace_edge(gray, H, ppm, blank, band, face, wall_depth, x_range=None, polarity=None) -> Trace:
-    """The best-supported face edge y(x) within ``band``; ``polarity`` None: the better one."""
-    es = edge_search(gray, H, ppm, blank, band, face, wall_depth, x_range)
-    pol = polarity if polarity is not None else max((1.0, -1.0), key=lambda p: es.path(p)[1])
-    return es.solve(pol)
 
 
 def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
