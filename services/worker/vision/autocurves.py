@@ -223,21 +223,39 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     return {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
 
 
-def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Carry a traced curve on to x = 0 and x = length along its end slopes (fitted over ``ds``)."""
+def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
+                    smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
+    """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
+
+    An edge cut is straight pieces (flanks and roots): a line fitted over the last ``ds``. A
+    track's groove is a smooth path of a rotating cutter and still bends there (``smooth``): a
+    parabola fitted over the last ``2 ds`` (the line missed a track's tip by 2-5 px on the
+    development photos). Also returns how far (mm) the parabola and the line part at the ends:
+    what the photo cannot tell there, the extrapolation's own uncertainty (0 for a line).
+    """
     xs, ys = [x], [y]
-    for end, sel in ((0.0, x <= x[0] + ds), (length, x >= x[-1] - ds)):
-        if abs(end - (x[0] if end == 0.0 else x[-1])) < 1e-9 or sel.sum() < 2:
+    step = float(np.median(np.diff(x))) if len(x) > 1 else 0.0
+    spread = 0.0
+    for end in (0.0, length):
+        last = x[0] if end == 0.0 else x[-1]
+        dist = np.abs(x - last)
+        near = dist <= ds
+        if abs(end - last) < 1e-9 or near.sum() < 2:
             continue
-        a, b = np.polyfit(x[sel], y[sel], 1)
-        xe = np.array([end])
+        line = np.polyfit(x[near], y[near], 1)
+        wide = dist <= 2 * ds
+        model = np.polyfit(x[wide], y[wide], 2) if smooth and wide.sum() >= 6 else line
+        n = max(1, int(np.ceil(abs(end - last) / max(step, 1e-9))))
+        xe = last + (end - last) * np.arange(1, n + 1) / n
+        ye = np.polyval(model, xe)
+        spread = max(spread, float(abs(ye[-1] - np.polyval(line, end))))
         if end == 0.0:
-            xs.insert(0, xe)
-            ys.insert(0, a * xe + b)
+            xs.insert(0, xe[::-1])
+            ys.insert(0, ye[::-1])
         else:
             xs.append(xe)
-            ys.append(a * xe + b)
-    return np.concatenate(xs), np.concatenate(ys)
+            ys.append(ye)
+    return np.concatenate(xs), np.concatenate(ys), spread
 
 
 def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str, tuple[np.ndarray, dict]]:
@@ -267,7 +285,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         sup = np.concatenate([t.support for t in parts])
         mar = np.concatenate([t.margin for t in parts])
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
-        x, y = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end)
+        x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))
         support = float(np.mean(sup))
         # The weakest stretch: a path can cross a short gap in the edge on its neighbours' word,
@@ -279,7 +297,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
-            "margin": round(margin, 3), "polarity": [int(t.polarity) for t in parts],
+            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:
