@@ -163,6 +163,7 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
+END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
 
@@ -294,7 +295,8 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         weakest = float(np.min(np.convolve(np.clip(sup, 0, None), np.ones(win) / win, mode="valid"))) \
             if len(sup) >= win else float(np.mean(sup))
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
-                     * np.clip(weakest / WEAK_RUN_SNR, 0, 1))
+                     * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
+                     * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "polarity": [int(t.polarity) for t in parts],
