@@ -10,7 +10,7 @@ import pytest
 
 from services.worker.synth.scene import synthesize
 from services.worker.vision.annotate import improve_annotations
-from services.worker.vision.autocurves import curve_band, trace_curves
+from services.worker.vision.autocurves import _extend_to_ends, curve_band, trace_curves
 from services.worker.vision.confidence import LOW
 from services.worker.vision.edges import homography, to_gray
 from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
@@ -45,6 +45,20 @@ def test_search_bands_follow_the_cut_type():
     assert low[0] < 0 < low[1] < dbl.width / 2 < up[0] < dbl.width < up[1]  # each edge keeps its half
     a, b = curve_band(trk, "lower")
     assert 0 < a < b < trk.width and curve_band(trk, "upper") == (a, b)  # off the blade's edges
+
+
+def test_a_tracks_ends_follow_its_bend_an_edge_cuts_its_straight_piece():
+    # traced from 0.25 to 9.75 mm on a 0.04 mm raster; the ends carried on to 0 and 10
+    x = np.arange(0.25, 9.75 + 1e-9, 0.04)
+    bend = 2.0 + 0.3 * (x - 5.0) ** 2 / 25.0 * 4  # a groove still bending at the tip
+    xs, ys, spread = _extend_to_ends(x, bend, 10.0, 0.5, smooth=True)
+    assert xs[0] == 0.0 and xs[-1] == 10.0 and np.all(np.diff(xs) > 0)
+    truth = 2.0 + 0.3 * (xs - 5.0) ** 2 / 25.0 * 4
+    assert np.max(np.abs(ys - truth)) < 1e-6  # a parabola's own ends, exactly
+    assert spread > 0.004  # the line would have missed by that much: the ends' own uncertainty
+    flank = np.where(x < 5.0, 3.0, 3.0 + 1.5 * (x - 5.0))  # a root, then a straight flank
+    xs, ys, spread = _extend_to_ends(x, flank, 10.0, 0.5, smooth=False)
+    assert abs(ys[-1] - (3.0 + 1.5 * 5.0)) < 1e-6 and abs(ys[0] - 3.0) < 1e-6 and spread == 0.0
 
 
 @pytest.mark.parametrize("seed", [31, 32])
