@@ -56,8 +56,9 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
     A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
     other curve (tracks, uncoded edges) is traced as the best path through the rectified blade.
     Either is then snapped to the photo by the refinement, like clicks; ``cr`` is the corners'
-    refinement (``refine_corners``), shared with the refinement step. Also returns the code's
-    edges (name -> (n, 2) mm on the 0.02 mm grid, in the refined corners) for ``_prefer_code``.
+    refinement (``refine_corners``), shared with the refinement step. Also returns the found
+    edges (name -> (n, 2) mm in the refined corners: a code's on the 0.02 mm grid, for
+    ``_prefer_code``; a traced one, for ``_trace_disagreement``).
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
     from services.worker.vision.refine import blade_frame, corners_array
@@ -71,7 +72,7 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
             found[name] = (edge_mm, {"method": "code", **meta})
     else:
         found = trace_curves(gray, blank, cr.corners)
-    models = {n: mm for n, (mm, meta) in found.items() if meta["method"] == "code"}
+    models = {n: mm for n, (mm, meta) in found.items()}
     for name, (edge_mm, meta) in found.items():
         curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
         info[name] = meta
@@ -116,6 +117,29 @@ def _prefer_code(snapped_px: np.ndarray, model_mm: np.ndarray, blank: BlankSpec,
 
 AGREE_PX = 4.0  # the snap's own noise on a coded edge (px): closer than this, the code's edge stands
 OVERRIDE_MM = 0.5  # the photo overrides the code only over a stretch at least this long
+
+
+def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: BlankSpec, corners: dict) -> float:
+    """The largest distance (photo px, across the blade) between a traced curve and its snap.
+
+    The trace and the snap are two measurements of the same edge from the same photo (a path
+    through the rectified blade, then each point's own edge search along the normal): where
+    they part by ``TRACE_AGREE_PX`` at least one of them is off by over half of it, more than
+    either promises, and nothing in the photo says which."""
+    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    mm = apply_h(np.linalg.inv(H), np.asarray(snapped_px, float))
+    mm = mm[np.argsort(mm[:, 0], kind="stable")]
+    x = traced_mm[:, 0]
+    inside = (x >= mm[0, 0]) & (x <= mm[-1, 0])
+    if not inside.any():
+        return 0.0
+    d = np.abs(np.interp(x[inside], mm[:, 0], mm[:, 1]) - traced_mm[inside, 1])
+    return round(float(d.max() * px_per_mm(H, blank)), 2)
+
+
+TRACE_AGREE_PX = 4.5  # a traced curve and its snap farther apart than this: one is off by > 2 px
 
 
 def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
@@ -240,8 +264,14 @@ def improve_annotations(
         if auto_curves and blank.cut is Cut.track:
             new_curves = _keep_track_order(new_curves, blank, cr.corners)
         for name, model in (models if auto_curves else {}).items():
-            new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)
             a = report["auto"][name]
+            if a["method"] == "trace":
+                d = _trace_disagreement(np.asarray(new_curves[name]), model, blank, cr.corners)
+                a["snap_vs_trace_px"] = d
+                if d > TRACE_AGREE_PX:  # two measurements of the edge disagree: a person should look
+                    a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
+                continue
+            new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)
             a["photo_overrides_code_mm"] = over
             if over > 0:  # the key is not its code's exact shape somewhere: a person should look
                 a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)

@@ -145,3 +145,18 @@ def test_only_a_blank_too_narrow_to_search_is_refused():
     narrow = BLANKS["TRK-A"].model_copy(update={"width": 0.8})
     with pytest.raises(UserError, match="too narrow"):
         improve_annotations(np.zeros((90, 120, 3), np.uint8), Annotations(blank="TRK-A"), narrow, auto_curves=True)
+
+
+def test_a_snap_far_from_its_trace_is_measured_in_photo_pixels():
+    from services.worker.vision.annotate import TRACE_AGREE_PX, _trace_disagreement
+
+    blank = BLANKS["TRK-A"]
+    s = 20.0  # px per mm, a frontal photo
+    corners = {"O": (100.0, 50.0), "P": (100.0 + s * blank.length, 50.0),
+               "R": (100.0 + s * blank.length, 50.0 + s * blank.width), "Q": (100.0, 50.0 + s * blank.width)}
+    x = np.linspace(0.0, blank.length, 200)
+    traced = np.column_stack([x, 2.0 + 0.05 * x])
+    px = np.column_stack([100.0 + s * x, 50.0 + s * traced[:, 1]])
+    assert _trace_disagreement(px, traced, blank, corners) < 0.01  # the same edge
+    px[120:126, 1] += 6.0  # the snap jumped 6 px away over a short stretch
+    assert _trace_disagreement(px, traced, blank, corners) > TRACE_AGREE_PX
