@@ -163,6 +163,7 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
+INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over WEAK_RUN_MM: below the review threshold
 END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
@@ -199,7 +200,10 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
                                wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
                 for n in blank.cut.curves}
     if blank.cut is not Cut.track:  # against the table, whose shade may change behind the key
-        return {n: es.solve_switching() for n, es in searches.items()}
+        out = {n: es.solve_switching() for n, es in searches.items()}
+        for n, t in out.items():
+            t.inner = searches[n].inner_edge(t.y)
+        return out
     # The groove's two edges must not cross, nor run into the wall that shows under the other:
     # trace one freely and the other beyond it, both ways round and with either polarity; keep
     # the one whose free curve also stays clear of the other's wall, then the best supported.
@@ -221,7 +225,10 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
 
     options = orders(1.0) + orders(-1.0)
     _, pol, bl, bu = min(options, key=lambda o: o[0])
-    return {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
+    out = {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
+    for n, t in out.items():
+        t.inner = searches[n].inner_edge(t.y)
+    return out
 
 
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
@@ -285,6 +292,12 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         y = np.concatenate([t.y for t in parts])
         sup = np.concatenate([t.support for t in parts])
         mar = np.concatenate([t.margin for t in parts])
+        # The longest stretch with a clear edge just inside the path: there the path may be a
+        # wall's far edge and the face's edge the one inside it (the wall's predicted width off).
+        inner = np.concatenate([t.inner for t in parts])
+        starts = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == 1)
+        stops = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == -1)
+        inner_mm = float(np.max(stops - starts, initial=0)) * float(np.median(np.diff(parts[0].x)))
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))
@@ -296,10 +309,11 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
             if len(sup) >= win else float(np.mean(sup))
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
-                     * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1))
+                     * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
+                     * (INNER_EDGE_FACTOR if inner_mm >= WEAK_RUN_MM else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
-            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "polarity": [int(t.polarity) for t in parts],
+            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3), "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:

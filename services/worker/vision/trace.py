@@ -41,6 +41,8 @@ WARDING_PX = 1.25  # a flat path this close (px) to a warding line gets no suppo
 WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
 STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
 SWITCH_PRICE = 15.0  # SNR units for the path's polarity to change (the background behind it)
+INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would lie (a narrow wall)
+INNER_SNR = 5.0  # ... and how clear an edge there must be to count
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -60,6 +62,7 @@ class Trace:
     margin: np.ndarray
     polarity: float
     score: float
+    inner: np.ndarray | None = None  # (n,) bool: ``EdgeSearch.inner_edge`` along the path
 
 
 def warding_lines(blank: BlankSpec) -> np.ndarray:
@@ -193,6 +196,30 @@ class EdgeSearch:
         phys = np.where(rows < R, rows, rows - R - (K + 1))
         pmain = float(np.sign(np.sum(pol)) or 1.0)
         return Trace(self.raster.x, self._subrow(phys), sup, margin, pmain, score)
+
+    def inner_edge(self, y: np.ndarray) -> np.ndarray:
+        """(C,) bool: a clear step edge lies ``INNER_PX`` rows inside a path y (C,) mm, towards
+        the face, at the path's slope. Inside a face edge lies the face, so such an edge says
+        the path may be the far edge of a wall whose near edge is the face's (diagnostic: the
+        path itself is chosen without it)."""
+        if self.A is None:
+            return np.zeros(len(y), bool)
+        d = self.raster.y[1] - self.raster.y[0]
+        R = self.A.shape[2]
+        rows = np.clip(np.round((y - self.raster.y[0]) / d).astype(int), 0, R - 1)
+        m = np.gradient(rows.astype(float)) if len(rows) > 1 else np.zeros(len(rows))
+        k = np.clip(np.round(m).astype(int) + len(self.shifts) // 2, 0, len(self.shifts) - 1)
+        c = np.arange(len(rows))
+        inward = int(-self.out)
+        found = np.zeros(len(rows), bool)
+        for j in range(INNER_PX[0], INNER_PX[1] + 1):
+            r = rows + inward * j
+            ok = (r >= 1) & (r < R - 1)
+            r = np.clip(r, 1, R - 2)
+            a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
+            crest = (a1 >= a0) & (a1 >= a2) & self.raster.step[c, r]
+            found |= ok & crest & (a1 / self.raster.noise >= INNER_SNR)
+        return found
 
     def _subrow(self, rows: np.ndarray) -> np.ndarray:
         """y (C,) mm of a path with each row moved to its gradient crest's sub-row position."""
