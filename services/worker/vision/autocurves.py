@@ -8,7 +8,8 @@ units and capped so one glint cannot outvote a flank), with MACS as a hard const
 winning code's edge is then snapped to the photo like a clicked polyline (``refine``), so the
 result is the traced edge, and the code is decoded from it as usual.
 
-Track keys and blanks without a bitting specification are not handled (a ``UserError``).
+Every other curve (a track's, a double edge's, an edge without a code) is traced as the best
+path through the rectified blade (``trace``, ``trace_curves``), constrained by the cut type.
 """
 
 from __future__ import annotations
