@@ -50,21 +50,113 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
     return out
 
 
-def _auto_curves(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
-    """Annotations whose curves are the best-supported code's edge (in the refined corners)."""
-    from services.worker.vision.autocurves import find_code_edge
+def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, cr) -> tuple[Annotations, dict, dict]:
+    """Annotations whose curves are found in the photo (in the refined corners).
+
+    A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
+    other curve (tracks, uncoded edges) is traced as the best path through the rectified blade.
+    Either is then snapped to the photo by the refinement, like clicks; ``cr`` is the corners'
+    refinement (``refine_corners``), shared with the refinement step. Also returns the found
+    edges (name -> (n, 2) mm in the refined corners: a code's on the 0.02 mm grid, for
+    ``_prefer_code``; a traced one, for ``_trace_disagreement``).
+    """
+    from services.worker.vision.autocurves import find_code_edge, trace_curves
     from services.worker.vision.refine import blade_frame, corners_array
 
-    if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
-        raise UserError("automatic curves need the four corners O, P, R, Q (automatic corners are not implemented)")
-    gray = to_gray(image)
-    cr = refine_corners(gray, blank, annotations.corners.model_dump())
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info = {}, {}
-    for name in blank.cut.curves:
-        _, edge_mm, info[name] = find_code_edge(gray, blank, cr.corners, name)
-        curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm[::5])]
-    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info
+    if blank.bitting is not None and blank.cut is not Cut.track:
+        found = {}
+        for name in blank.cut.curves:
+            _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
+            found[name] = (edge_mm, {"method": "code", **meta})
+    else:
+        found = trace_curves(gray, blank, cr.corners)
+    models = {n: mm for n, (mm, meta) in found.items()}
+    for name, (edge_mm, meta) in found.items():
+        curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
+        info[name] = meta
+    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info, models
+
+
+def _prefer_code(snapped_px: np.ndarray, model_mm: np.ndarray, blank: BlankSpec, corners: dict) -> tuple[list, float]:
+    """A coded edge: the code's exact edge where the photo agrees with it, the photo's elsewhere.
+
+    A code machine cuts the code's exact shape, so where the snapped edge lies within the snap's
+    own noise (``AGREE_PX``) of the code's edge the code's is the better estimate of it; where
+    the photo shows the edge clearly elsewhere over a stretch (wear, a hand-filed key, a cut
+    the code search got wrong) the photo wins there. Returns the points (px) and the length
+    (mm) over which the photo overrode the code.
+    """
+    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    ppm = px_per_mm(H, blank)
+    mm = apply_h(np.linalg.inv(H), np.asarray(snapped_px, float))
+    mm = mm[np.argsort(mm[:, 0], kind="stable")]
+    x, ym = model_mm[:, 0], model_mm[:, 1]
+    ys = np.interp(x, mm[:, 0], mm[:, 1])
+    off = np.abs(ys - ym) > AGREE_PX / ppm
+    # only runs long enough to be an edge, not the snap's noise at a kink
+    keep = np.zeros_like(off)
+    i = 0
+    while i < len(off):
+        if off[i]:
+            j = i
+            while j + 1 < len(off) and off[j + 1]:
+                j += 1
+            if x[j] - x[i] >= OVERRIDE_MM:
+                keep[i:j + 1] = True
+            i = j + 1
+        else:
+            i += 1
+    y = np.where(keep, ys, ym)
+    step = float(np.median(np.diff(x))) if len(x) > 1 else 0.0
+    return [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, y]))], round(float(keep.sum() * step), 3)
+
+
+AGREE_PX = 4.0  # the snap's own noise on a coded edge (px): closer than this, the code's edge stands
+OVERRIDE_MM = 0.5  # the photo overrides the code only over a stretch at least this long
+
+
+def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: BlankSpec, corners: dict) -> float:
+    """The largest distance (photo px, across the blade) between a traced curve and its snap.
+
+    The trace and the snap are two measurements of the same edge from the same photo (a path
+    through the rectified blade, then each point's own edge search along the normal): where
+    they part by ``TRACE_AGREE_PX`` at least one of them is off by over half of it, more than
+    either promises, and nothing in the photo says which."""
+    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    mm = apply_h(np.linalg.inv(H), np.asarray(snapped_px, float))
+    mm = mm[np.argsort(mm[:, 0], kind="stable")]
+    x = traced_mm[:, 0]
+    inside = (x >= mm[0, 0]) & (x <= mm[-1, 0])
+    if not inside.any():
+        return 0.0
+    d = np.abs(np.interp(x[inside], mm[:, 0], mm[:, 1]) - traced_mm[inside, 1])
+    return round(float(d.max() * px_per_mm(H, blank)), 2)
+
+
+TRACE_AGREE_PX = 4.5  # a traced curve and its snap farther apart than this: one is off by > 2 px
+
+
+def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
+    """A track's found curves with the lower never above the upper (snapping each curve on its
+    own can cross them by a pixel where the groove is narrow): both on the union of their x."""
+    from services.worker.vision.refine import blade_frame, corners_array
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    Hi = np.linalg.inv(H)
+    lo = apply_h(Hi, np.asarray(curves["lower"], float))
+    up = apply_h(Hi, np.asarray(curves["upper"], float))
+    lo, up = lo[np.argsort(lo[:, 0], kind="stable")], up[np.argsort(up[:, 0], kind="stable")]
+    x = np.union1d(lo[:, 0], up[:, 0])
+    yl, yu = np.interp(x, lo[:, 0], lo[:, 1]), np.interp(x, up[:, 0], up[:, 1])
+    yl = np.minimum(yl, yu)
+    return {**curves, "lower": [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, yl]))],
+            "upper": [tuple(map(float, p)) for p in apply_h(H, np.column_stack([x, yu]))]}
 
 
 def _auto_corners(image: np.ndarray, annotations: Annotations, blank: BlankSpec) -> tuple[Annotations, dict]:
@@ -99,11 +191,18 @@ def auto_modes(annotations: Annotations, blank: BlankSpec) -> tuple[bool, bool]:
 
 
 def refuse_unsupported(blank: BlankSpec, asked: str) -> None:
-    """``UserError`` when the curves of ``blank`` cannot be found automatically."""
-    if blank.bitting is None or blank.cut is Cut.track:
-        raise UserError(f"{asked}: the curves of blank {blank.name} ({blank.cut.value}) cannot be found "
-                        "automatically yet (only edge-cut blanks with a bitting specification); "
-                        "click its corners and curves")
+    """``UserError`` when the curves of ``blank`` cannot be found automatically.
+
+    Every cut type can be (a code's edge for coded blanks, a traced path otherwise), so this
+    refuses only a blank too narrow to hold its curves' search bands: nothing seeded or sane.
+    """
+    from services.worker.vision.autocurves import curve_band
+
+    for name in blank.cut.curves:
+        lo, hi = curve_band(blank, name)
+        if hi - lo <= 0.2:
+            raise UserError(f"{asked}: blank {blank.name} ({blank.cut.value}, {blank.width:g} mm wide) is too "
+                            f"narrow to search for its {name} curve automatically; click its curves")
 
 
 def improve_annotations(
@@ -118,11 +217,10 @@ def improve_annotations(
 ) -> tuple[Annotations, dict]:
     """(improved annotations, report) for a decoded photo (h, w, 3) uint8.
 
-    ``auto_curves``: find the cut's curves without clicks (coded blanks only, see
-    ``autocurves``); the annotations then need only the blank and the corners.
-    ``auto_corners``: propose the corners too (``autocorners``; implies ``auto_curves``): the
-    annotations need only the blank. Blanks whose curves cannot be found automatically (track
-    keys, uncoded blanks) are a ``UserError``.
+    ``auto_curves``: find the cut's curves without clicks (``autocurves``: a coded blank's
+    best-supported code, any other curve traced); the annotations then need only the blank and
+    the corners. ``auto_corners``: propose the corners too (``autocorners``; implies
+    ``auto_curves``): the annotations need only the blank.
 
     Bad annotations raise the pipeline's own ``UserError`` (they are validated first). With
     ``snap_to_code`` a blank without bitting, or a code that breaks MACS, is a ``UserError``.
@@ -138,14 +236,20 @@ def improve_annotations(
     if auto_corners:
         annotations, report["auto_corners"] = _auto_corners(image, annotations, blank)
     if auto_curves:
-        annotations, report["auto"] = _auto_curves(image, annotations, blank)
+        if annotations.corners is None or any(v is None for v in annotations.corners.model_dump().values()):
+            raise UserError("automatic curves need the four corners O, P, R, Q (or ask for automatic corners too)")
+        gray = to_gray(image)
+        auto_cr = refine_corners(gray, blank, annotations.corners.model_dump())
+        annotations, report["auto"], models = _auto_curves(gray, annotations, blank, auto_cr)
         refine = True
     raw_plan = _grid_curves(annotations, blank, size)  # validates the (person's) annotations
     current = annotations
     if refine:
-        gray = to_gray(image)
+        if not auto_curves:
+            gray = to_gray(image)
         corners = current.corners.model_dump()
-        cr = refine_corners(gray, blank, corners, curves=current.curves.model_dump() if current.curves else None)
+        cr = auto_cr if auto_curves else refine_corners(
+            gray, blank, corners, curves=current.curves.model_dump() if current.curves else None)
         new_curves = {}
         curve_info = {}
         for name in blank.cut.curves:
@@ -158,6 +262,20 @@ def improve_annotations(
                 "median_snr": rc.median_snr,
                 "confidence": conf.curve_confidence(rc.refined_fraction, rc.median_snr),
             }
+        if auto_curves and blank.cut is Cut.track:
+            new_curves = _keep_track_order(new_curves, blank, cr.corners)
+        for name, model in (models if auto_curves else {}).items():
+            a = report["auto"][name]
+            if a["method"] == "trace":
+                d = _trace_disagreement(np.asarray(new_curves[name]), model, blank, cr.corners)
+                a["snap_vs_trace_px"] = d
+                if d > TRACE_AGREE_PX:  # two measurements of the edge disagree: a person should look
+                    a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
+                continue
+            new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)
+            a["photo_overrides_code_mm"] = over
+            if over > 0:  # the key is not its code's exact shape somewhere: a person should look
+                a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
         current = Annotations(
             blank=annotations.blank,
             corners={n: cr.corners[n] for n in CORNER_NAMES},

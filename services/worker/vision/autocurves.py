@@ -8,7 +8,8 @@ units and capped so one glint cannot outvote a flank), with MACS as a hard const
 winning code's edge is then snapped to the photo like a clicked polyline (``refine``), so the
 result is the traced edge, and the code is decoded from it as usual.
 
-Track keys and blanks without a bitting specification are not handled (a ``UserError``).
+Every other curve (a track's, a double edge's, an edge without a code) is traced as the best
+path through the rectified blade (``trace``, ``trace_curves``), constrained by the cut type.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import numpy as np
 from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
 from services.worker.vision.edges import find_edges, homography
 from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
+from services.worker.vision.trace import SUPPORT_CAP as TRACE_CAP
+from services.worker.vision.trace import WARDING_PX, edge_search, warding_lines
 from services.worker.vision.walls import wall_offsets
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
@@ -43,6 +46,11 @@ def _support(gray, H, size, blank, x, y, face, ppm, noise) -> tuple[np.ndarray, 
     out_wall = -face * wall
     out_cand = -face * np.nan_to_num(hits.offset)
     st[(out_wall[:, None] > 1.5 / ppm) & (out_cand > 0.5 * out_wall[:, None])] = 0.0
+    # A flat stretch on a warding line is supported by the warding, whatever the cut does there.
+    flat = np.abs(np.gradient(y, x)) <= 0.3 if len(x) > 1 else np.ones(len(x), bool)
+    hit_y = y[:, None] + np.nan_to_num(hits.offset) * nrm[:, 1:2]
+    for yw in warding_lines(blank):
+        st[flat[:, None] & (np.abs(hit_y - yw) <= WARDING_PX / ppm)] = 0.0
     return np.minimum(st.max(axis=1) / hits.noise, SUPPORT_CAP), hits.noise
 
 
@@ -145,3 +153,171 @@ def find_code_edge(
     info = {"code": code, "support": round(best_support, 3), "cut_margin": [round(m, 3) for m in margins],
             "confidence": round(conf, 3)}
     return code, np.column_stack([x, y]), info
+
+
+# --- curves without a code: traced ---------------------------------------------------------------
+
+TRACE_MARGIN_FULL = 4.0  # SNR units: a path beating every clearly different one by this much scores 1
+EDGE_TOL_MM = 0.15  # the corners' own uncertainty: a curve may reach this far past the blade's edge
+CUT_MIN_FRAC = 0.25  # an uncoded edge cut leaves at least this much of the blade's width
+TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's edges (and the walls)
+GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
+WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
+END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
+INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over WEAK_RUN_MM: below the review threshold
+END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
+WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
+
+
+def curve_band(blank: BlankSpec, name: str) -> tuple[float, float]:
+    """The y range (mm) curve ``name`` can occupy for the blank's cut type.
+
+    An edge cut's upper curve lies between the deepest cut (the code's deepest root, or a
+    quarter of the width without a code) and the full width; a double edge's two curves each
+    keep to their half; a track's curves lie inside the blade, off its outer edges.
+    """
+    w = blank.width
+    if blank.cut is Cut.track:
+        return TRACK_MARGIN_MM, w - TRACK_MARGIN_MM
+    b = blank.bitting
+    if blank.cut is Cut.edge:
+        low = min(b.depths) - 0.3 if b is not None else CUT_MIN_FRAC * w
+        return max(low, 0.1 * w), w + EDGE_TOL_MM
+    deepest = (w - min(b.depths) + 0.3) if b is not None else 0.5 * w - WEB_MM
+    deepest = min(deepest, 0.5 * w - WEB_MM)
+    return (w - deepest, w + EDGE_TOL_MM) if name == "upper" else (-EDGE_TOL_MM, deepest)
+
+
+def wall_depth(blank: BlankSpec) -> float:
+    """Height (mm) of the wall under a curve: a groove's depth, or the blade's thickness."""
+    return blank.thickness - blank.rib_thickness if blank.cut is Cut.track else blank.thickness
+
+
+def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], split: float | None) -> dict:
+    """The curves, name -> Trace, with one polarity for the whole key. Beyond ``split`` (a
+    track's division) the groove goes through: its walls are the blade's whole thickness and
+    what shows through it is the table, so either polarity counts there."""
+    searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
+                               wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
+                for n in blank.cut.curves}
+    if blank.cut is not Cut.track:  # against the table, whose shade may change behind the key
+        out = {n: es.solve_switching() for n, es in searches.items()}
+        for n, t in out.items():
+            t.inner = searches[n].inner_edge(t.y)
+        return out
+    # The groove's two edges must not cross, nor run into the wall that shows under the other:
+    # trace one freely and the other beyond it, both ways round and with either polarity; keep
+    # the one whose free curve also stays clear of the other's wall, then the best supported.
+    lo, up = searches["lower"], searches["upper"]
+
+    def orders(pol) -> list:
+        out = []
+        yl, sl, _ = lo.path(pol)
+        bu = up.bias_between(below=lo.wall_edge(yl) + GROOVE_MIN_MM)
+        yu, su, _ = up.path(pol, bu)
+        clash = float(np.mean(yl > up.wall_edge(yu) - GROOVE_MIN_MM))
+        out.append(((clash > 0.02, -(sl + su)), pol, None, bu))
+        yu, su, _ = up.path(pol)
+        bl = lo.bias_between(above=up.wall_edge(yu) - GROOVE_MIN_MM)
+        yl, sl, _ = lo.path(pol, bl)
+        clash = float(np.mean(yu < lo.wall_edge(yl) + GROOVE_MIN_MM))
+        out.append(((clash > 0.02, -(sl + su)), pol, bl, None))
+        return out
+
+    options = orders(1.0) + orders(-1.0)
+    _, pol, bl, bu = min(options, key=lambda o: o[0])
+    out = {"lower": lo.solve(pol, bl), "upper": up.solve(pol, bu)}
+    for n, t in out.items():
+        t.inner = searches[n].inner_edge(t.y)
+    return out
+
+
+def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
+                    smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
+    """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
+
+    An edge cut is straight pieces (flanks and roots): a line fitted over the last ``ds``. A
+    track's groove is a smooth path of a rotating cutter and still bends there (``smooth``): a
+    parabola fitted over the last ``2 ds`` (the line missed a track's tip by 2-5 px on the
+    development photos). Also returns how far (mm) the parabola and the line part at the ends:
+    what the photo cannot tell there, the extrapolation's own uncertainty (0 for a line).
+    """
+    xs, ys = [x], [y]
+    step = float(np.median(np.diff(x))) if len(x) > 1 else 0.0
+    spread = 0.0
+    for end in (0.0, length):
+        last = x[0] if end == 0.0 else x[-1]
+        dist = np.abs(x - last)
+        near = dist <= ds
+        if abs(end - last) < 1e-9 or near.sum() < 2:
+            continue
+        line = np.polyfit(x[near], y[near], 1)
+        wide = dist <= 2 * ds
+        model = np.polyfit(x[wide], y[wide], 2) if smooth and wide.sum() >= 6 else line
+        n = max(1, int(np.ceil(abs(end - last) / max(step, 1e-9))))
+        xe = last + (end - last) * np.arange(1, n + 1) / n
+        ye = np.polyval(model, xe)
+        spread = max(spread, float(abs(ye[-1] - np.polyval(line, end))))
+        if end == 0.0:
+            xs.insert(0, xe[::-1])
+            ys.insert(0, ye[::-1])
+        else:
+            xs.append(xe)
+            ys.append(ye)
+    return np.concatenate(xs), np.concatenate(ys), spread
+
+
+def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str, tuple[np.ndarray, dict]]:
+    """Every curve of ``blank`` traced without a code: name -> ((n, 2) mm edge, info).
+
+    All the curves of a key share one polarity (the face is brighter, or darker, than what lies
+    beyond every edge of it: the table, or a groove's floor), except across a track's division
+    (beyond it the groove shows the table, not its floor); a track's lower curve lies below its
+    upper one. Next to the shoulder and the tip the handle's and the tip's edges cross the
+    curve: it is traced from ``END_MM`` inside and carried on to the ends along its slope.
+    ``info``: ``support`` (mean capped SNR along the path), ``margin`` (the 5th percentile over
+    x of the lead, SNR units, of the best path over any path clearly off it there),
+    ``confidence`` 0..1, ``polarity`` (per section).
+    """
+    H = homography(blade_frame(blank), corners_array(corners))
+    ppm = px_per_mm(H, blank)
+    end = max(END_MM, END_PX / ppm)
+    split = None
+    if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
+        split = blank.division
+    sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split)]
+    out = {}
+    for n in blank.cut.curves:
+        parts = [sec[n] for sec in sections]
+        x = np.concatenate([t.x for t in parts])
+        y = np.concatenate([t.y for t in parts])
+        sup = np.concatenate([t.support for t in parts])
+        mar = np.concatenate([t.margin for t in parts])
+        # The longest stretch with a clear edge just inside the path: there the path may be a
+        # wall's far edge and the face's edge the one inside it (the wall's predicted width off).
+        inner = np.concatenate([t.inner for t in parts])
+        starts = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == 1)
+        stops = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == -1)
+        inner_mm = float(np.max(stops - starts, initial=0)) * float(np.median(np.diff(parts[0].x)))
+        keep = np.concatenate([[True], np.diff(x) > 1e-9])
+        x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
+        margin = float(np.percentile(mar, 5))
+        support = float(np.mean(sup))
+        # The weakest stretch: a path can cross a short gap in the edge on its neighbours' word,
+        # not a long one (and the ends are carried on from the last stretches traced).
+        win = max(1, int(round(WEAK_RUN_MM / max(float(np.median(np.diff(parts[0].x))), 1e-9))))
+        weakest = float(np.min(np.convolve(np.clip(sup, 0, None), np.ones(win) / win, mode="valid"))) \
+            if len(sup) >= win else float(np.mean(sup))
+        conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
+                     * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
+                     * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
+                     * (INNER_EDGE_FACTOR if inner_mm >= WEAK_RUN_MM else 1.0))
+        out[n] = (np.column_stack([x, y]), {
+            "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
+            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3), "polarity": [int(t.polarity) for t in parts],
+            "confidence": round(conf, 3),
+        })
+    if blank.cut is Cut.track:
+        lo, up = out["lower"][0], out["upper"][0]
+        lo[:, 1] = np.minimum(lo[:, 1], np.interp(lo[:, 0], up[:, 0], up[:, 1]))
+    return out

@@ -125,9 +125,38 @@ def test_auto_curves_find_a_coded_edge_from_the_corners_alone(name, seed):
     assert dev < 0.15
 
 
-def test_auto_curves_refuse_a_track_blank():
+def test_auto_curves_trace_a_track_blank_from_the_corners_alone():
     blank = BLANKS["TRK-A"]
     sc = render(blank, 23, size=SIZE, ppm=PPM)
     bare = Annotations(blank=blank.name, corners={k: tuple(map(float, v)) for k, v in sc.clicked_corners.items()})
-    with pytest.raises(UserError, match="bitting specification"):
-        improve_annotations(sc.image, bare, blank, auto_curves=True)
+    found, rep = improve_annotations(sc.image, bare, blank, auto_curves=True)
+    assert set(rep["auto"]) == {"lower", "upper"}
+    assert all(a["method"] == "trace" for a in rep["auto"].values())
+    assert rep["bitting"] is None
+    from tests.services.worker.vision.scene import curve_deviation
+
+    corners = found.corners.model_dump()
+    for name in ("lower", "upper"):
+        dev = curve_deviation(corners, np.array(getattr(found.curves, name)), blank, sc.x, sc.truth[name])
+        assert dev < 0.15, (name, dev)
+
+
+def test_only_a_blank_too_narrow_to_search_is_refused():
+    narrow = BLANKS["TRK-A"].model_copy(update={"width": 0.8})
+    with pytest.raises(UserError, match="too narrow"):
+        improve_annotations(np.zeros((90, 120, 3), np.uint8), Annotations(blank="TRK-A"), narrow, auto_curves=True)
+
+
+def test_a_snap_far_from_its_trace_is_measured_in_photo_pixels():
+    from services.worker.vision.annotate import TRACE_AGREE_PX, _trace_disagreement
+
+    blank = BLANKS["TRK-A"]
+    s = 20.0  # px per mm, a frontal photo
+    corners = {"O": (100.0, 50.0), "P": (100.0 + s * blank.length, 50.0),
+               "R": (100.0 + s * blank.length, 50.0 + s * blank.width), "Q": (100.0, 50.0 + s * blank.width)}
+    x = np.linspace(0.0, blank.length, 200)
+    traced = np.column_stack([x, 2.0 + 0.05 * x])
+    px = np.column_stack([100.0 + s * x, 50.0 + s * traced[:, 1]])
+    assert _trace_disagreement(px, traced, blank, corners) < 0.01  # the same edge
+    px[120:126, 1] += 6.0  # the snap jumped 6 px away over a short stretch
+    assert _trace_disagreement(px, traced, blank, corners) > TRACE_AGREE_PX

@@ -1,0 +1,435 @@
+"""Trace a face edge along the blade without clicks: an optimal path through the rectified blade.
+
+The blade is resampled from the photo into a raster in the blade frame (a column and a row every
+photo pixel, or every other one on a sharp photo, through the homography of the corners), and
+the edge is the path y(x), one row per column, that collects the most face-edge support: the
+gradient across the path (projected on the normal of the path's own slope), towards the face
+with one polarity, in noise units and capped, minus a small price per row of slope. A dynamic
+programme over the columns finds it exactly; forward and backward passes give, at every
+column, the best path forced through any other row, so the *margin* of the chosen path over
+the best clearly different one says how ambiguous the photo is there.
+
+Three things the photo shows beside a face edge are handled by the model, not by luck:
+- the key's side wall (under tilt): its far edge lies outside the face by the wall's projected
+  width (``walls.wall_offsets``); a path is credited with the edge found one wall's width
+  outwards, so the face edge (face + wall's far edge) beats the wall's far edge (far edge + table);
+- the warding grooves of the blank's profile draw straight lines along x on the face: a flat
+  path on one of them is not credited (a cut's root cannot be told from a warding line there);
+- the blade's outer edges, and the other curve: the caller gives the band of y the curve can
+  occupy for its cut type.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.worker.vision.edges import STEP_MONOTONE, apply_h, sample
+from services.worker.vision.walls import wall_offsets
+from shared.schemas.blank import BlankSpec
+
+SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
+MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
+SLOPE_PRICE = 0.35  # SNR units per row of rise per column: a mild preference for straight
+MAX_TRACE_PPM = 30.0  # a sharper photo is traced at half its resolution (then snapped at full)
+MAX_PARALLAX = np.tan(np.radians(60))  # the wall's far edge is at most this many depths away
+WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
+WALL_BONUS = 1.0  # credit for the wall's far edge, relative to the face edge's own
+WARDING_PX = 1.25  # a flat path this close (px) to a warding line gets no support from it
+WARDING_MAX_SLOPE = 0.3  # ... "flat": the line is straight along x
+STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
+SWITCH_PRICE = 15.0  # SNR units for the path's polarity to change (the background behind it)
+INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would lie (a narrow wall)
+INNER_SNR = 5.0  # ... and how clear an edge there must be to count
+MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
+
+
+@dataclass
+class Trace:
+    """A traced edge: ``x``, ``y`` (n,) mm in the blade frame, one point per raster column.
+
+    ``support`` (n,) capped SNR collected at each column; ``margin`` (n,) by how much (SNR units,
+    summed over the path) the best path beats the best one forced at least ``MARGIN_AWAY_PX``
+    away at that column; ``polarity`` +1 where the face is brighter than what lies beyond it
+    (for a path that may switch, the one it keeps most).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    support: np.ndarray
+    margin: np.ndarray
+    polarity: float
+    score: float
+    inner: np.ndarray | None = None  # (n,) bool: ``EdgeSearch.inner_edge`` along the path
+
+
+def warding_lines(blank: BlankSpec) -> np.ndarray:
+    """y (mm) of the lines the profile's warding draws on the face: breaks of its top surface."""
+    if not blank.profile:
+        return np.zeros(0)
+    poly = np.array(list(blank.profile) + [blank.profile[0]], float)
+    ys = poly[:-1, 0]
+    top = np.full(len(ys), -np.inf)
+    for (y0, z0), (y1, z1) in zip(poly[:-1], poly[1:], strict=True):
+        if abs(y1 - y0) < 1e-9:
+            continue
+        u = (ys - y0) / (y1 - y0)
+        ok = (u >= -1e-9) & (u <= 1 + 1e-9)
+        top[ok] = np.maximum(top[ok], z0 + u[ok] * (z1 - z0))
+    z = poly[:-1, 1]
+    on_top = (z >= top - 1e-6) & (ys > 1e-6) & (ys < blank.width - 1e-6)
+    return np.unique(np.round(ys[on_top], 6))
+
+
+@dataclass
+class Raster:
+    """The rectified blade: gradients (columns x rows) of the photo sampled in the blade frame."""
+
+    x: np.ndarray  # (C,) mm
+    y: np.ndarray  # (R,) mm, increasing
+    gx: np.ndarray  # (C, R) grey levels per mm
+    gy: np.ndarray
+    noise: float  # robust gradient noise, same unit
+    ppm: float  # raster px per mm (the photo's, or half of it on a reduced photo)
+    step: np.ndarray  # (C, R) bool: the photo looks like a step here, not a thin line (a scratch)
+
+
+def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> Raster:
+    """Sample the photo on a blade-frame grid, a pixel apart both ways, smoothed by ~1 px.
+
+    A photo sharper than ``MAX_TRACE_PPM`` is first halved (a Gaussian pyramid step, so nothing
+    aliases): a path a pixel off is snapped to the edge afterwards anyway, and the halved raster
+    is a quarter of the work.
+    """
+    if ppm > MAX_TRACE_PPM:
+        corners = apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+        pad = 8
+        c0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - pad, 0)
+        c1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad, [gray.shape[1], gray.shape[0]])
+        crop = np.ascontiguousarray(gray[c0[1]:c1[1], c0[0]:c1[0]])
+        small = cv2.pyrDown(crop)
+        # pyrDown: small pixel (i, j) is the 5-tap mean centred on crop pixel (2i, 2j)
+        T = np.array([[0.5, 0, -0.5 * c0[0]], [0, 0.5, -0.5 * c0[1]], [0, 0, 1.0]])
+        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1)
+    d = 1.0 / ppm
+    xs = np.arange(x0, x1 + 1e-9, d)
+    ys = np.arange(y0, y1 + 1e-9, d)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (C, R, 2)
+    img = sample(gray, apply_h(H, grid)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
+    gx = np.gradient(img, d, axis=0)
+    gy = np.gradient(img, d, axis=1)
+    med = np.median(gy)
+    noise = float(1.4826 * np.median(np.abs(gy - med)) + 1e-6)
+    # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
+    # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
+    k = STEP_SPAN_PX
+    pad = np.pad(img, ((0, 0), (k, k)), mode="edge")
+    lo, hi = pad[:, :-2 * k], pad[:, 2 * k:]
+    step = np.abs(hi - lo) >= STEP_MONOTONE * (np.abs(hi - img) + np.abs(img - lo))
+    return Raster(xs, ys, gx, gy, noise, ppm, step)
+
+
+def _shift_rows(a: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """a[c, r + s[c]] (0 beyond the raster), for a per-column integer shift s (C,)."""
+    r = np.arange(a.shape[1])[None, :] + s[:, None]
+    valid = (r >= 0) & (r < a.shape[1])
+    out = np.take_along_axis(a, np.clip(r, 0, a.shape[1] - 1), axis=1)
+    return np.where(valid, out, 0.0)
+
+
+@dataclass
+class EdgeSearch:
+    """One curve's search: the raster and its supports for both polarities, ready to solve."""
+
+    raster: Raster
+    shifts: np.ndarray  # (2K+1,) rows per column a path may rise
+    S: dict  # polarity -> (2K+1, C, R) support of a path through (c, r) arriving with each slope
+    wall: np.ndarray  # (C, 2) mm: the parallax (dx, dy) of the wall's far edge, per column
+    out: float  # +1: beyond the face is +y
+    split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
+    A: np.ndarray | None = None  # (2K+1, C, R) |gradient| across a path of each slope
+
+    def wall_edge(self, y: np.ndarray) -> np.ndarray:
+        """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
+        m = np.gradient(y, self.raster.x) if len(y) > 1 else np.zeros_like(y)
+        shift = self.wall[:, 1] - m * self.wall[:, 0]
+        return y + self.out * np.maximum(self.out * shift, 0.0)
+
+    def bias_between(self, below: np.ndarray | None = None, above: np.ndarray | None = None) -> np.ndarray:
+        """(C, R) bias forbidding rows not above ``below`` / not below ``above`` (y per column, mm)."""
+        y = self.raster.y[None, :]
+        ok = np.ones((len(self.raster.x), len(self.raster.y)), bool)
+        if below is not None:
+            ok &= y > below[:, None]
+        if above is not None:
+            ok &= y < above[:, None]
+        return np.where(ok, 0.0, -1e3).astype(np.float32)
+
+    def path(self, pol, bias: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+        """The best path's y (C,) mm, its score and its support per column (no margins)."""
+        rows, sup, _, score = _solve(self.S[pol], self.shifts, bias, margins=False, cache=self._cache(pol, bias))
+        return self.raster.y[rows], score, sup
+
+    def _cache(self, pol, bias) -> dict:
+        """Where the forward pass of this polarity and bias is kept (a path, then its solve)."""
+        key = (float(pol), id(bias))
+        if not hasattr(self, "_forwards"):
+            self._forwards = {}
+        return self._forwards.setdefault(key, {"bias": bias})
+
+    def solve(self, pol: float, bias: np.ndarray | None = None) -> Trace:
+        rows, sup, margin, score = _solve(self.S[pol], self.shifts, bias, cache=self._cache(pol, bias))
+        return Trace(self.raster.x, self._subrow(rows), sup, margin, pol, score)
+
+    def solve_switching(self) -> Trace:
+        """The best path when the polarity may change along it (at ``SWITCH_PRICE``): the edge of
+        a key against a table whose shade changes behind it (a white card, a dark cloth)."""
+        R = len(self.raster.y)
+        K = len(self.shifts) // 2
+        gap = np.full((len(self.shifts), len(self.raster.x), K + 1), -1e3, np.float32)
+        S2 = np.concatenate([self.S[1.0], gap, self.S[-1.0]], axis=2)
+        rows, sup, margin, score = _solve(S2, self.shifts, None, layer=R)
+        pol = np.where(rows < R, 1.0, -1.0)
+        phys = np.where(rows < R, rows, rows - R - (K + 1))
+        pmain = float(np.sign(np.sum(pol)) or 1.0)
+        return Trace(self.raster.x, self._subrow(phys), sup, margin, pmain, score)
+
+    def inner_edge(self, y: np.ndarray) -> np.ndarray:
+        """(C,) bool: a clear step edge lies ``INNER_PX`` rows inside a path y (C,) mm, towards
+        the face, at the path's slope. Inside a face edge lies the face, so such an edge says
+        the path may be the far edge of a wall whose near edge is the face's (diagnostic: the
+        path itself is chosen without it)."""
+        if self.A is None:
+            return np.zeros(len(y), bool)
+        d = self.raster.y[1] - self.raster.y[0]
+        R = self.A.shape[2]
+        rows = np.clip(np.round((y - self.raster.y[0]) / d).astype(int), 0, R - 1)
+        m = np.gradient(rows.astype(float)) if len(rows) > 1 else np.zeros(len(rows))
+        k = np.clip(np.round(m).astype(int) + len(self.shifts) // 2, 0, len(self.shifts) - 1)
+        c = np.arange(len(rows))
+        inward = int(-self.out)
+        found = np.zeros(len(rows), bool)
+        for j in range(INNER_PX[0], INNER_PX[1] + 1):
+            r = rows + inward * j
+            ok = (r >= 1) & (r < R - 1)
+            r = np.clip(r, 1, R - 2)
+            a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
+            crest = (a1 >= a0) & (a1 >= a2) & self.raster.step[c, r]
+            found |= ok & crest & (a1 / self.raster.noise >= INNER_SNR)
+        return found
+
+    def _subrow(self, rows: np.ndarray) -> np.ndarray:
+        """y (C,) mm of a path with each row moved to its gradient crest's sub-row position."""
+        y = self.raster.y[rows]
+        if self.A is None or len(rows) < 3:
+            return y
+        R = self.A.shape[2]
+        m = np.gradient(rows.astype(float))  # rows per column: the path's slope
+        k = np.clip(np.round(m).astype(int) + len(self.shifts) // 2, 0, len(self.shifts) - 1)
+        c = np.arange(len(rows))
+        r = np.clip(rows, 1, R - 2)
+        a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
+        den = a0 - 2 * a1 + a2
+        frac = np.where(den < -1e-9, 0.5 * (a0 - a2) / np.where(den < -1e-9, den, -1.0), 0.0)
+        frac = np.clip(frac, -0.5, 0.5)
+        d = self.raster.y[1] - self.raster.y[0]
+        y = self.raster.y[r] + frac * d
+        # a lone column off its neighbours (a noise crest beside a faint edge) is not the edge:
+        # a 3-point median removes it and leaves every monotone run, and so every flank, as it is
+        y[1:-1] = np.median(np.stack([y[:-2], y[1:-1], y[2:]]), axis=0)
+        return y
+
+
+def edge_search(
+    gray: np.ndarray,
+    H: np.ndarray,
+    ppm: float,
+    blank: BlankSpec,
+    band: tuple[float, float],
+    face: float,
+    wall_depth: float,
+    x_range: tuple[float, float] | None = None,
+    split_x: float | None = None,
+    depth_beyond: float | None = None,
+    open_tip: bool = False,
+) -> EdgeSearch:
+    """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
+
+    ``split_x``: beyond it the walls are ``depth_beyond`` high and either polarity counts (a
+    track's division, where the groove goes through and shows the table). ``open_tip``: the
+    curve runs out of the blade's tip (a groove): there its floor's end, shifted by the
+    parallax, uncovers the table, so near the tip either polarity counts too.
+
+    ``face`` +1 where the key's face lies above the curve (+y), -1 below; ``wall_depth`` mm: the
+    height of the wall under the curve (blade thickness, or a groove's depth). The support is
+    computed for both polarities (face brighter than what lies beyond it, +1, or darker, -1).
+    """
+    x0, x1 = x_range if x_range is not None else (0.0, blank.length)
+    size = (gray.shape[1], gray.shape[0])
+    # The wall's far edge, per column, as a displacement of the curve (mm): the parallax of depth.
+    xc = np.linspace(x0, x1, 24)
+    mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
+    xc = np.unique(np.concatenate([xc, [split_x - 1e-6, split_x]] if split_x is not None else [xc]))
+    mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
+    beyond = (xc >= split_x) if split_x is not None and depth_beyond is not None else np.zeros(len(xc), bool)
+    dxw, dyw = np.zeros(len(xc)), np.zeros(len(xc))
+    for sel, depth in ((~beyond, wall_depth), (beyond, depth_beyond)):
+        if sel.any():
+            dxw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
+            dyw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
+    # No usable photo of a key is taken at more than ~60 degrees of tilt: a camera estimate that
+    # implies more (a nearly frontal view's ill-conditioned focal length) is capped there.
+    depths = np.where(beyond, depth_beyond if depth_beyond is not None else wall_depth, wall_depth)
+    norm = np.hypot(dxw, dyw)
+    cap = np.minimum(1.0, MAX_PARALLAX * depths / np.maximum(norm, 1e-9))
+    dxw, dyw = dxw * cap, dyw * cap
+    out = -face  # the outward direction along y
+    reach = float(np.max(np.abs(dxw) * MAX_SLOPE + np.abs(dyw))) + 3.0 / ppm
+    lo = band[0] - (reach if out < 0 else 0.0) - 4.0 / ppm
+    hi = band[1] + (reach if out > 0 else 0.0) + 4.0 / ppm
+    ras = rectify(gray, H, ppm, x0, x1, lo, hi)
+    C, R = ras.gx.shape
+    d = 1.0 / ras.ppm
+    Dx, Dy = np.interp(ras.x, xc, dxw), np.interp(ras.x, xc, dyw)
+    # beyond the split the table shows through the groove: its shade against the face is anything
+    through = ras.x >= split_x if split_x is not None else np.zeros(len(ras.x), bool)
+    if open_tip:
+        through |= ras.x >= blank.length - abs(dxw[-1]) - 0.3
+    in_band = (ras.y >= band[0]) & (ras.y <= band[1])
+    near_ward = np.zeros(R, bool)
+    for yw in warding_lines(blank):
+        near_ward |= np.abs(ras.y - yw) <= WARDING_PX / ppm
+    K = int(np.floor(MAX_SLOPE + 1e-9))
+    shifts = np.arange(-K, K + 1)
+    S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+    A = np.empty((len(shifts), C, R), np.float32)
+    steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
+    for k, m in enumerate(shifts.astype(float)):
+        gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
+        a = np.abs(gn)
+        A[k] = a
+        # Only the crest of the gradient across the path supports it: capped support would
+        # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
+        crest = np.zeros_like(a, bool)
+        crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
+        # ... and only an edge running along the path: one crossing it at a slant (the floor's
+        # end at a groove's tip, a warding band meeting a flank) is not this curve.
+        along = steep_ok & ras.step
+        toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+        # The wall's far edge: its position follows from an estimated camera, so it is credited
+        # anywhere within a pixel or two of where it is expected.
+        far = np.minimum(a / ras.noise, SUPPORT_CAP)
+        far = np.maximum.reduce([np.roll(far, j, axis=1) for j in (-2, -1, 0, 1, 2)])
+        wall = Dy - m * Dx  # mm along y: where the wall's far edge lies
+        visible = out * wall > WALL_MIN_PX / ppm
+        bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+        for pol in (1.0, -1.0):
+            # Where the wall shows, the face edge is against the wall, whose shade is anything.
+            s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
+            s = np.minimum(s, SUPPORT_CAP) + bonus
+            if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
+                s[:, near_ward] = 0.0
+            s[:, ~in_band] = -1e3
+            S[pol][k] = s
+    split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A)
+
+
+def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
+             layer: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Forward max-sum over columns: best total arriving at (c, r), the slope index taken, and
+    (with two polarity layers stacked, ``layer`` rows each plus a gap) where the path switched."""
+    nk, C, R = S.shape
+    price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)[:, None]
+    K = int(np.max(np.abs(shifts)))
+    neg = np.float32(-1e9)
+    F = np.empty((C, R), np.float32)
+    arg = np.zeros((C, R), np.int8)
+    sw = np.zeros((C, R), bool) if layer is not None else None
+    F[0] = S[K, 0] + (bias[0] if bias is not None else 0)  # the first column: as if arriving flat
+    pad = np.full(R + 2 * K, neg, np.float32)
+    take = K - shifts[:, None] + np.arange(R)[None, :]  # arriving at r with shift d: from r - d
+    rows = np.arange(R)
+    mirror = _mirror(R, layer) if layer is not None else None
+    for c in range(1, C):
+        prev = F[c - 1]
+        if mirror is not None:
+            alt = prev[mirror] - SWITCH_PRICE
+            sw[c] = alt > prev
+            prev = np.maximum(prev, alt)
+        pad[K:K + R] = prev if bias is None else prev + bias[c]
+        cand = pad[take] - price + S[:, c, :]
+        j = np.argmax(cand, axis=0)
+        arg[c] = j
+        F[c] = cand[j, rows]
+    return F, arg, sw
+
+
+def _mirror(R: int, layer: int) -> np.ndarray:
+    """For stacked layers (rows 0..layer-1, a gap, then the other layer): each row's twin."""
+    gap = R - 2 * layer
+    m = np.arange(R)
+    m[:layer] = np.arange(layer) + layer + gap
+    m[layer + gap:] = np.arange(layer)
+    m[layer:layer + gap] = np.arange(layer, layer + gap)
+    return m
+
+
+def _backtrack(S, shifts, F, arg, bias, sw=None, mirror=None) -> tuple[np.ndarray, np.ndarray]:
+    """The best path's rows (C,) and the support it collected at each column (C,)."""
+    C = S.shape[1]
+    K = int(np.max(np.abs(shifts)))
+    r = int(np.argmax(F[-1]))
+    path = np.empty(C, int)
+    sup = np.empty(C, np.float32)
+    for c in range(C - 1, -1, -1):
+        path[c] = r
+        k = int(arg[c, r]) if c > 0 else K
+        sup[c] = S[k, c, r] + (bias[c, r] if bias is not None else 0)
+        r = r - int(shifts[k])
+        if c > 0 and sw is not None and sw[c, r]:
+            r = int(mirror[r])
+    return path, sup
+
+
+def _solve(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None, margins: bool = True,
+           layer: int | None = None, cache: dict | None = None):
+    """Max-sum path over columns: (rows (C,), support along it (C,), margin per column (C,) or
+    None, score). ``bias`` (C, R) is added to every slope's support (-1e3: forbidden). With
+    ``layer``, S holds two polarity layers stacked (see ``_mirror``) and the path may switch
+    between them at ``SWITCH_PRICE``; the rows returned are then the stacked ones. ``cache``: a
+    dict keeping the forward pass for a later call with the same S and bias."""
+    nk, C, R = S.shape
+    price = (SLOPE_PRICE * np.abs(shifts)).astype(np.float32)
+    K = int(np.max(np.abs(shifts)))
+    neg = np.float32(-1e9)
+    if cache is not None and "forward" in cache:
+        F, arg, sw = cache["forward"]
+    else:
+        F, arg, sw = _forward(S, shifts, bias, layer)
+        if cache is not None:
+            cache["forward"] = (F, arg, sw)
+    mirror = _mirror(R, layer) if layer is not None else None
+    path, sup = _backtrack(S, shifts, F, arg, bias, sw, mirror)
+    score = float(F[-1].max())
+    if not margins:
+        return path, sup, None, score
+    # backward: the best continuation from (c, r) to the last column
+    B = np.zeros((C, R), np.float32)
+    padk = np.full((nk, R + 2 * K), neg, np.float32)
+    ks = np.arange(nk)[:, None]
+    take = K + shifts[:, None] + np.arange(R)[None, :]  # row r + d, for each slope
+    for c in range(C - 2, -1, -1):
+        padk[:, K:K + R] = S[:, c + 1, :] + B[c + 1][None, :] + (bias[c + 1][None, :] if bias is not None else 0)
+        b = (padk[ks, take] - price[:, None]).max(axis=0)
+        B[c] = b if mirror is None else np.maximum(b, b[mirror] - SWITCH_PRICE)
+    total = F + B  # best path through (c, r)
+    phys = np.arange(R) if layer is None else np.where(np.arange(R) < layer, np.arange(R), np.arange(R) - (R - layer))
+    p = phys[path]
+    away = np.abs(phys[None, :] - p[:, None]) >= MARGIN_AWAY_PX
+    alt = np.where(away, total, neg).max(axis=1)
+    margin = np.maximum(score - alt, 0.0)
+    return path, sup, margin, score
