@@ -7,6 +7,7 @@ test leaves a process behind. ``kill9()`` is what a crashing machine does; ``sto
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -169,6 +170,11 @@ def create_token(env: dict[str, str], role: str, name: str) -> str:
     return out.stdout.strip().splitlines()[-1].strip()
 
 
+# A blade too narrow for the automatic curves' search bands: the one blank they refuse.
+NARROW_TRACK = {"name": "NARROW", "cut": "track", "length": 30.0, "width": 0.8, "thickness": 2.4,
+                "rib_thickness": 1.2, "handle": {"length": 24.0, "width": 21.0}}
+
+
 class Api:
     """A thin client of the job API for test stories (one token per instance)."""
 
@@ -193,6 +199,11 @@ class Api:
             files={"photo": ("photo.jpg", photo, "image/jpeg")},
             data={"annotations": annotations},
         )
+        assert r.status_code == 201, r.text
+        return r.json()
+
+    def add_blank(self, blank: dict) -> dict:
+        r = self.http.post("/api/blanks", data={"blank": json.dumps(blank)})
         assert r.status_code == 201, r.text
         return r.json()
 

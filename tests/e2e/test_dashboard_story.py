@@ -335,7 +335,13 @@ def test_dashboard_story(server, photo, browser):
 
 def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(server, browser, tmp_path):
     """A KW1 photo with no marks at all is accepted once the person asks Keyprint to find them; a
-    track key without curves is refused with the API's message, shown on the page."""
+    blank too narrow to search is refused with the API's message, shown on the page."""
+    from tests.harness import NARROW_TRACK
+
+    operator = Api(server["url"], server["tokens"]["operator"])
+    if not any(b["name"] == NARROW_TRACK["name"] for b in operator.http.get("/api/blanks").json()):
+        operator.add_blank(NARROW_TRACK)
+    operator.close()
     seed = json.loads((REPO / "shared" / "seed" / "blanks.json").read_text())
     kw1 = BlankSpec.model_validate(next(b for b in seed if b["name"] == "KW1"))
     path = tmp_path / "kw1.jpg"
@@ -349,14 +355,14 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
     page.set_input_files("#photo-input", str(path))
     page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
 
-    # a track key: the curves cannot be found automatically, and the API says so
-    page.select_option("#blank-select", BLANK)
+    # a blade too narrow to search: the curves cannot be found automatically, and the API says so
+    page.select_option("#blank-select", NARROW_TRACK["name"])
     assert page.locator("#submit-job").is_disabled()  # without the option, the marks are needed
     page.check("#auto-marks")
     assert "Keyprint will find them" in text_of(page, "#checklist")
     page.click("#submit-job")
-    page.wait_for_function("document.querySelector('#submit-error').textContent.includes('cannot be found automatically')")
-    assert BLANK in text_of(page, "#submit-error")
+    page.wait_for_function("document.querySelector('#submit-error').textContent.includes('too narrow to search')")
+    assert NARROW_TRACK["name"] in text_of(page, "#submit-error")
     refused = [e for e in log.errors if "status of 422" in e]
     assert len(refused) == 1  # the browser logs the refused request itself: expected, once
     log.errors.remove(refused[0])
@@ -382,7 +388,7 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
             assert "found without clicks: corners and curves" in text_of(page, "#review-why")
             page.click("#correct-review")
             page.wait_for_function("window.keyprintAnnotator && Object.keys(window.keyprintAnnotator.corners).length === 4"
-                                   " && window.keyprintAnnotator.curves.upper.length > 20", timeout=30_000)
+                                   " && window.keyprintAnnotator.curves.upper.length >= 10", timeout=30_000)
             page.click("#submit-job")
             page.wait_for_url(re.compile(rf"/jobs/{job_id}$"), timeout=30_000)
             client.wait_status(job_id, "ready", timeout_s=180)

@@ -12,6 +12,7 @@ import json
 import pytest
 
 from shared.db.models import AuditEntry, EventRow, Job
+from tests.harness import NARROW_TRACK
 from tests.services.api.conftest import advance, submit, table_count
 
 
@@ -43,12 +44,20 @@ def test_a_coded_edge_blank_may_leave_the_curves_or_everything_to_keyprint(api, 
     assert "curves" not in stored and (("corners" in stored) == bool(keep))
 
 
+def test_a_track_key_may_leave_its_curves_to_keyprint_too(api, synthetic):
+    r = submit(api, synthetic, annotations=_only(synthetic, "corners"))  # TRK-A: a track key
+    assert r.status_code == 201, r.text
+    assert r.json()["blank"] == "TRK-A"
+
+
 @pytest.mark.parametrize("keep", [("corners",), ()], ids=["corners-only", "blank-only"])
 def test_a_blank_the_automatic_modes_cannot_serve_is_422_naming_it_and_leaves_nothing(api, synthetic, keep):
-    r = submit(api, synthetic, annotations=_only(synthetic, *keep))  # TRK-A: a track key
+    r = api.client.post("/api/blanks", headers=api.h("olga"), data={"blank": json.dumps(NARROW_TRACK)})
+    assert r.status_code == 201, r.text
+    r = submit(api, synthetic, annotations={**_only(synthetic, *keep), "blank": "NARROW"})
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
-    assert "TRK-A" in detail and "cannot be found automatically" in detail
+    assert "NARROW" in detail and "too narrow to search" in detail
     assert table_count(api, Job) == 0
     jobs = api.settings.data_dir / "jobs"
     assert not jobs.exists() or not any(jobs.iterdir())

@@ -60,7 +60,7 @@ def test_automatic_curves_with_low_confidence_wait_for_review_then_a_confirm_lea
     assert r.predicted_max_deviation_mm > 0 and r.code is not None and len(r.code) == 5
     # the suggestion: the corners and the curve found in the photo, as ordinary annotations
     s = parse_annotations(j.suggested_annotations)
-    assert s.blank == "KW1" and len(s.curves.upper) > 20
+    assert s.blank == "KW1" and len(s.curves.upper) >= 2 * len(r.code)  # two bends a cut at least
     for name, (x, y) in s.corners.model_dump().items():
         tx, ty = kw1.annotations["corners"][name]
         assert abs(x - tx) < 6 and abs(y - ty) < 6, name
@@ -110,13 +110,21 @@ def test_refinement_off_reconstructs_the_clicks_as_given(sqlite_settings, kw1):
 def test_a_blank_the_automatic_modes_cannot_serve_fails_the_job_with_the_message(sqlite_settings, kw1):
     """The upload refuses it; a job that reaches the worker anyway (an old row, a changed blank)
     fails with the vision core's message instead of reconstructing without curves."""
+    from shared.blanks import add_blank
+    from shared.schemas.blank import BlankSpec
+    from tests.harness import NARROW_TRACK
+
     db = get_database(sqlite_settings)
-    job_id = new_job(sqlite_settings, kw1, {"blank": "TRK-A", "corners": kw1.annotations["corners"]})
+    with db.session() as s:
+        add_blank(s, sqlite_settings, BlankSpec.model_validate(NARROW_TRACK))
+        s.commit()
+    job_id = new_job(sqlite_settings, kw1, {"blank": "NARROW", "corners": kw1.annotations["corners"]})
     assert reconstruct_job(db, sqlite_settings, job_id) == Outcome.failed
     with db.session() as s:
         job = s.get(Job, job_id)
         assert job.status == "failed"
-        assert job.error.startswith("reconstructing: annotations without curves: the curves of blank TRK-A")
+        assert job.error.startswith("reconstructing: annotations without curves: blank NARROW")
+        assert "too narrow to search" in job.error
 
 
 def test_the_review_block_takes_the_lowest_of_refinement_and_proposal():
