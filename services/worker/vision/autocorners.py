@@ -1,52 +1,47 @@
 """Automatic corners: find the blade's O, P, R, Q in a photo from the blank alone.
 
-The key is a known planar outline (the blank's blade, L x w mm, on a handle box of the blank's
-handle size, centred on the blade's axis) seen through an unknown homography. On a reduced copy
-of the photo (longest side ``WORK_SIDE`` px):
+Three stages, coarse to fine, each on the resolution its question needs:
 
-1. straight segments (Canny + probabilistic Hough), merged when collinear: the candidates for
-   the blade's straight long edge;
-2. for each line, each side and each role (lower edge y = 0 or upper edge y = w), the frame's
-   handedness fixes which end is the handle (a camera above the face never sees it mirrored), so
-   a hypothesis is the line's run ends (shoulder, tip) and the blade's apparent width, scored by
-   the outline's support: the mean, capped, normalised gradient across every model edge (blade
-   edges, tip, the handle's proud shoulder, bands where the handle's sides and end may lie, as
-   the handle's outline varies from key to key), minus the support of
-   edges that must *not* be there (the blade's edge continuing past the tip or into the handle);
-3. the best few hypotheses are polished as free quadrilaterals (coordinate descent on the eight
-   corner coordinates, so perspective is recovered) and the best is kept;
-4. at full resolution the corners go through ``refine_corners`` (the clicked-corner refinement)
-   repeatedly, so the result is the intersection of sub-pixel edge lines.
+1. **Search** (``bladefind``, photo reduced to 400 px): blade outlines along the photo's long
+   straight lines, scored exhaustively by the blank's proportions (a strip of the blade's
+   length:width that ends in a tip and starts at a handle proud of it on both sides, with the
+   blade's material unlike the table beside it and beyond its tip).
+2. **Verification** (photo reduced to ``MID_SIDE`` px): for the best few outlines, each of the
+   blade's boundary lines (lower and upper edge, tip, the handle's proud shoulder) is traced
+   across its whole length and fitted as a straight line (RANSAC); the outline moves to the
+   lines' intersections, and its support (the share of profiles on each fitted line) ranks the
+   outlines: a ruler or a paper's edge has no tip and no shoulder where a blade must have them.
+3. **Face edges at full resolution**: the key's side walls show beside the face under tilt, and
+   the outline found so far is the silhouette (wall and face). From the camera implied by the
+   outline (``walls``), each line is re-traced with a search reaching over the predicted wall,
+   keeping the face's edge (``refine``'s line tracer), then ``refine_corners`` polishes.
 
-Confidence per corner: the refinement's (an intersection of two trusted lines, its sigma; 0.3
-for a corner no trusted line passes near), times how clearly the winning outline beats the best
-different one (``margin / MARGIN_FULL``, capped at 1).
-
-Status: the outline score is not yet aligned with the truth on the synthetic photos (side walls,
-shadows and the varying handle outline outscore the true quadrilateral), so most proposals are
-wrong and are flagged by a low confidence; see docs/vision.md and the benchmark.
+Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
+sigma), times the verified outline's support and its lead over the best different outline.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
+from services.worker.vision import bladefind
 from services.worker.vision import confidence as conf
-from services.worker.vision.edges import homography, to_gray
-from services.worker.vision.refine import CORNER_NAMES, blade_frame, refine_corners
-from shared.schemas.blank import BlankSpec, Cut
+from services.worker.vision import refine as rf
+from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
+from services.worker.vision.walls import wall_offsets
+from shared.schemas.blank import BlankSpec
 
-WORK_SIDE = 1000  # longest side (px) of the reduced photo the outline is searched in
-BAND_STEPS = 5  # sizes tried for the handle's outline (every sample comes in groups of this many)
-MIN_BLADE = 0.15  # a blade shorter than this share of the photo's longest side is not sought
-MAX_LINES = 30  # longest merged lines tried as the blade's straight edge
-TOP_POLISH = 6  # hypotheses (the best of as many lines) polished as free quadrilaterals
+CORNER_NAMES = rf.CORNER_NAMES
+MID_SIDE = 800  # longest side (px) of the photo the outlines are verified on
+VERIFY_TOP = 12  # coarse outlines verified
+VERIFY_SEARCH = (12.0, 5.0)  # half-range (mid px) of the line search, per pass
+WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of the blade's width
+OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
+RANSAC_ITER = 120
 REFINE_PASSES = 3  # full-resolution refine_corners passes
-FORESHORTEN = np.linspace(0.7, 1.45, 10)  # apparent length:width over the blank's, tried
-MARGIN_FULL = 0.5  # relative score margin over a different outline that gives full confidence
+MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
 
 @dataclass
@@ -72,235 +67,146 @@ class AutoCorners:
         }
 
 
-def outline_model(blank: BlankSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Samples of the key's outline in the blade frame: points (n, 2) mm, unit normals, weights.
+@dataclass
+class _Edge:
+    abc: np.ndarray | None
+    support: float  # share of the profiles whose edge lies on the fitted line
 
-    Weights are per sample (a segment's weight spread over its samples); negative weights are
-    places where an edge would contradict the outline.
+
+def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
+           step: float = 2.0) -> _Edge:
+    """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
+
+    With ``outward`` (a unit vector away from the key), of the straight edges found (the
+    strongest, then the strongest of what is left, ...) the outermost one with at least half
+    the strongest's support is kept: inside its outline a key has straight edges too (a
+    groove's walls and ends, warding grooves), outside it only the table, its shadow and clutter.
     """
-    L, w = blank.length, blank.width
-    hl, hw = blank.handle.length, blank.handle.width
-    straight = {Cut.track: (1.0, 1.0), Cut.edge: (1.0, 0.35), Cut.double_edge: (0.35, 0.35)}[blank.cut]
-    segs = []  # (p0, p1, normal, weight, n)
-
-    def seg(p0, p1, nrm, wt, n=40):
-        segs.append((np.array(p0, float), np.array(p1, float), np.array(nrm, float), wt, n))
-
-    seg((0.03 * L, 0), (0.97 * L, 0), (0, 1), straight[0], 30)
-    seg((0.03 * L, w), (0.97 * L, w), (0, 1), straight[1], 30)
-    seg((L, 0.15 * w), (L, 0.85 * w), (1, 0), 1.0, 12)
-    over = (hw - w) / 2
-    if over >= 0.6:  # the handle's shape varies; only its proud shoulder next to the blade is sure
-        reach = min(over - 0.2, 3.0)
-        seg((0, w + 0.3), (0, w + reach), (1, 0), 0.5, 6)
-        seg((0, -reach), (0, -0.3), (1, 0), 0.5, 6)
-    # the blade's straight edge must stop at the tip and at the shoulder
-    seg((L + 0.04 * L, 0), (L + 0.25 * L, 0), (0, 1), -0.5 * straight[0], 10)
-    seg((-0.3 * hl, 0), (-0.05 * hl, 0), (0, 1), -0.5 * straight[0], 10)
-    pts, nrm, wts = [], [], []
-    # the handle's outline varies from key to key: its sides and end are sought in bands (the
-    # strongest edge over a range of sizes counts), so only "a wide plate past the shoulder" is assumed
-    cy, hy = w / 2, hw / 2
-    band = np.linspace(0.8, 1.3, BAND_STEPS)
-    xs = np.linspace(-0.75 * hl, -0.25 * hl, 8)
-    for sgn in (-1.0, 1.0):
-        p = np.array([[x, cy + sgn * hy * k] for x in xs for k in band])
-        pts.append(p)
-        nrm.append(np.tile([0.0, 1.0], (len(p), 1)))
-        wts.append(np.full(len(p), 0.7 / 8))
-    ys = np.linspace(cy - 0.35 * hw, cy + 0.35 * hw, 8)
-    p = np.array([[-hl * k, y] for y in ys for k in band])
-    pts.append(p)
-    nrm.append(np.tile([1.0, 0.0], (len(p), 1)))
-    wts.append(np.full(len(p), 0.7 / 8))
-    for p0, p1, nv, wt, n in segs:
-        t = (np.arange(n) + 0.5) / n
-        pts.append(np.repeat(p0 + t[:, None] * (p1 - p0), BAND_STEPS, axis=0))
-        nrm.append(np.tile(nv, (n * BAND_STEPS, 1)))
-        wts.append(np.full(n * BAND_STEPS, wt / n))
-    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(wts)
-
-
-class _Scorer:
-    """Outline support of many homographies at once on one reduced photo's gradient."""
-
-    def __init__(self, gx: np.ndarray, gy: np.ndarray, noise: float, blank: BlankSpec):
-        self.gx, self.gy, self.noise = gx, gy, noise
-        self.h, self.w = gx.shape
-        self.pts, self.nrm, wts = outline_model(blank)
-        self.wts = wts[::BAND_STEPS]
-        self.pts_n = self.pts + 0.05 * self.nrm
-        self.total = float(self.wts[self.wts > 0].sum())
-        self.ends = np.array([[0.0, blank.width / 2], [blank.length, blank.width / 2]])
-        # cap a sample's support at a strong edge of this photo (texture is below it)
-        mag = np.hypot(gx, gy)
-        self.cap = float(max(np.percentile(mag, 97) / noise, 3.0))
-
-    def _map(self, Hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        q = np.einsum("mij,nj->mni", Hs[:, :, :2], pts) + Hs[:, None, :, 2]
-        return q[..., :2] / q[..., 2:3]
-
-    def score(self, Hs: np.ndarray) -> np.ndarray:
-        """(m,) support in 0..1 (share of the capped maximum) of (m, 3, 3) homographies mm → px."""
-        a = self._map(Hs, self.pts)
-        b = self._map(Hs, self.pts_n)
-        d = b - a
-        d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
-        x, y = a[..., 0], a[..., 1]
-        inside = (x >= 0) & (y >= 0) & (x <= self.w - 1) & (y <= self.h - 1)
-        xi = np.clip(np.rint(x).astype(np.intp), 0, self.w - 1)
-        yi = np.clip(np.rint(y).astype(np.intp), 0, self.h - 1)
-        gxs, gys = self.gx[yi, xi], self.gy[yi, xi]
-        across = np.abs(gxs * d[..., 0] + gys * d[..., 1])
-        along = np.abs(gxs * d[..., 1] - gys * d[..., 0])
-        g = np.maximum(across - along, 0.0) / self.noise  # an edge running the model's way
-        g = np.where(inside, np.minimum(g, self.cap), 0.0)
-        g = g.reshape(len(Hs), -1, BAND_STEPS).max(axis=2)  # a band counts its strongest edge
-        sc = (g * self.wts).sum(axis=1) / (self.cap * self.total)
-        # an outline too small to be the blade (a blade is at least MIN_BLADE of the photo)
-        ln = np.linalg.norm(self._map(Hs, self.ends)[:, 1] - self._map(Hs, self.ends)[:, 0], axis=-1)
-        return np.where(ln >= MIN_BLADE * max(self.h, self.w), sc, -1.0)
-
-
-def _gradients(small: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    blur = cv2.GaussianBlur(small, (0, 0), 1.2)
-    gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    # dilate the magnitude's support one pixel so a hypothesis a pixel off still sees its edge
-    mag = np.hypot(gx, gy)
-    noise = float(max(np.median(mag), 0.25))
-    k = np.ones((3, 3), np.uint8)
-    big = cv2.dilate(mag, k)
-    take = mag < big
-    # where a stronger neighbour exists use its gradient (nearest-maximum spreading)
-    gxd = np.where(take, _dilate_signed(gx, mag, k), gx)
-    gyd = np.where(take, _dilate_signed(gy, mag, k), gy)
-    return gxd.astype(np.float32), gyd.astype(np.float32), noise
-
-
-def _dilate_signed(g: np.ndarray, mag: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """The gradient component of the strongest 3x3 neighbour, per pixel."""
-    best = mag.copy()
-    out = g.copy()
-    h, w = g.shape
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx == 0 and dy == 0:
-                continue
-            ms = np.zeros_like(mag)
-            gs = np.zeros_like(g)
-            ys = slice(max(dy, 0), h + min(dy, 0))
-            yd = slice(max(-dy, 0), h + min(-dy, 0))
-            xs = slice(max(dx, 0), w + min(dx, 0))
-            xd = slice(max(-dx, 0), w + min(-dx, 0))
-            ms[yd, xd] = mag[ys, xs]
-            gs[yd, xd] = g[ys, xs]
-            better = ms > best
-            best = np.where(better, ms, best)
-            out = np.where(better, gs, out)
-    return out
-
-
-def _lines(small: np.ndarray, mag_noise: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Merged straight lines: (p0, p1) end points (px, reduced photo), longest first."""
-    u8 = np.clip(cv2.GaussianBlur(small, (0, 0), 1.0), 0, 255).astype(np.uint8)
-    hi = float(np.clip(6 * mag_noise * 8, 20, 200))
-    edges = cv2.Canny(u8, hi / 2.5, hi, L2gradient=True)
-    side = max(small.shape)
-    segs = cv2.HoughLinesP(edges, 1, np.pi / 360, threshold=30, minLineLength=int(0.05 * side), maxLineGap=4)
-    if segs is None:
-        return []
-    segs = segs.reshape(-1, 4).astype(float)
-    lens = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
-    order = np.argsort(-lens)
-    used = np.zeros(len(segs), bool)
-    out = []
-    for i in order:
-        if used[i]:
-            continue
-        p0, p1 = segs[i, :2], segs[i, 2:]
-        u = (p1 - p0) / lens[i]
-        n = np.array([-u[1], u[0]])
-        pts = [p0, p1]
-        for j in order:
-            if used[j] or j == i:
-                continue
-            q0, q1 = segs[j, :2], segs[j, 2:]
-            v = (q1 - q0) / lens[j]
-            if abs(u @ v) < np.cos(np.radians(2.0)):
-                continue
-            if abs((q0 - p0) @ n) < 2.0 and abs((q1 - p0) @ n) < 2.0:
-                pts += [q0, q1]
-                used[j] = True
-        used[i] = True
-        pts = np.array(pts)
-        t = (pts - p0) @ u
-        out.append((p0 + t.min() * u, p0 + t.max() * u))
-        if len(out) >= MAX_LINES:
+    d = q - p
+    ln = float(np.hypot(*d))
+    if ln < 4:
+        return _Edge(None, 0.0)
+    u = d / ln
+    nrm = np.array([-u[1], u[0]])
+    t = np.arange(0.5 * step, ln, step)
+    base = p + t[:, None] * u
+    hits = find_edges(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), search, 0.5, k=4)
+    pts = (base[:, None, :] + np.nan_to_num(hits.offset)[..., None] * nrm).reshape(-1, 2)
+    w = np.where(np.isfinite(hits.offset) & (hits.strength >= 4 * hits.noise), hits.strength, 0.0).reshape(-1)
+    pid = np.repeat(np.arange(len(base)), hits.offset.shape[1])
+    found = []
+    for _ in range(OUTER_LINES if outward is not None else 1):
+        fit = fit_line(pts, w, pid, tol=1.0, rng=rng, iterations=RANSAC_ITER)
+        if fit is None:
             break
-    return out
+        found.append(fit)
+        near = np.abs(pts @ fit.abc[:2] + fit.abc[2]) < 3.0
+        w = np.where(near, 0.0, w)
+    if not found:
+        return _Edge(None, 0.0)
+    best = found[0]
+    if outward is not None:
+        mid = p + 0.5 * d
+        strong = [f for f in found if f.inliers >= 0.5 * found[0].inliers]
+
+        def out_offset(f):  # where the line crosses the normal through the middle, outwards
+            a, b, c = f.abc
+            den = a * outward[0] + b * outward[1]
+            return -(a * mid[0] + b * mid[1] + c) / den if abs(den) > 1e-6 else -np.inf
+        best = max(strong, key=out_offset)
+    return _Edge(best.abc, best.inliers / len(base))
 
 
-def _hypotheses(lines, blank: BlankSpec) -> np.ndarray:
-    """(m, 4, 2) reduced-photo corners O, P, R, Q of parallelogram outlines along the lines."""
-    ratio = blank.length / blank.width
-    out, owner = [], []
-    for li, (a, b) in enumerate(lines):
-        ell = float(np.hypot(*(b - a)))
-        for ends in ((a, b), (b, a)):  # which end is the shoulder
-            s0, s1 = ends
-            x = (s1 - s0) / ell
-            # handedness: O, P, R must turn clockwise on screen (y down): cross(x, y) < 0
-            y = np.array([x[1], -x[0]])
-            if x[0] * y[1] - x[1] * y[0] > 0:
-                y = -y
-            for role in ("lower", "upper"):
-                for d0 in np.linspace(-0.1, 0.1, 3):
-                    for d1 in np.linspace(-0.1, 0.1, 3):
-                        p0 = s0 + d0 * ell * x
-                        p1 = s1 + d1 * ell * x
-                        length = ell * (1 - d0 + d1)
-                        for k in FORESHORTEN:
-                            wpx = length / (ratio * k)
-                            if role == "lower":
-                                O, P = p0, p1
-                                R, Q = p1 + wpx * y, p0 + wpx * y
-                            else:
-                                Q, R = p0, p1
-                                O, P = p0 - wpx * y, p1 - wpx * y
-                            out.append((O, P, R, Q))
-                            owner.append(li)
-    return np.array(out, float).reshape(-1, 4, 2), np.array(owner, int)
+def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Where each boundary line's evidence lies on an outline O, P, R, Q (px)."""
+    O, P, R, Q = quad
+    up = Q - O
+    w = float(np.hypot(*up))
+    e = up / max(w, 1e-9)
+    ov = m.over * w
+    segs = {"lower": (O, P), "upper": (Q, R), "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P))}
+    if ov > 2:
+        segs["shoulder_lo"] = (O - 0.9 * ov * e, O - 0.15 * ov * e)
+        segs["shoulder_hi"] = (Q + 0.15 * ov * e, Q + 0.9 * ov * e)
+    return segs
 
 
-def _homs(frame: np.ndarray, quads: np.ndarray) -> np.ndarray:
-    return np.array([homography(frame, q) for q in quads])
+def _outwards(quad: np.ndarray) -> dict[str, np.ndarray]:
+    """Unit vectors away from the key across each boundary line of an outline O, P, R, Q."""
+    O, P, R, Q = quad
+
+    def unit(v):
+        return v / max(float(np.hypot(*v)), 1e-9)
+    along, across = unit(P - O), unit(Q - O)
+    return {"lower": -across, "upper": across, "tip": along, "shoulder_lo": -along, "shoulder_hi": -along}
 
 
-def _polish(scorer: _Scorer, frame: np.ndarray, quad: np.ndarray, side: float) -> tuple[np.ndarray, float]:
-    """Coordinate descent on the eight corner coordinates, all moves of one step scored at once."""
+WEIGHTS = {"lower": 1.0, "upper": 0.5, "tip": 1.0, "shoulder_lo": 0.6, "shoulder_hi": 0.6}
+
+
+def _verify(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng,
+            searches: tuple[float, ...] = VERIFY_SEARCH) -> tuple[np.ndarray, float, dict]:
+    """Trace the outline's lines, move it to their intersections; (quad, support 0..1, per line)."""
     q = quad.copy()
-    best = float(scorer.score(_homs(frame, q[None]))[0])
-    for step in (0.01 * side, 0.005 * side, 0.0025 * side, 0.0012 * side, 0.0006 * side):
-        for _ in range(6):
-            cands = []
-            for i in range(4):
-                for j in range(2):
-                    for s in (-step, step):
-                        c = q.copy()
-                        c[i, j] += s
-                        cands.append(c)
-            cands = np.array(cands)
-            sc = scorer.score(_homs(frame, cands))
-            k = int(np.argmax(sc))
-            if sc[k] <= best + 1e-6:
-                break
-            best, q = float(sc[k]), cands[k]
-    return q, best
+    per = {}
+    for search in searches:
+        out = _outwards(q) if search == searches[0] else {}
+        edges = {k: _trace(gray, a, b, search, rng, out.get(k)) for k, (a, b) in _segments(q, m).items()}
+        per = {k: e.support for k, e in edges.items()}
+        sh = _shoulder_line(edges)
+        lines = {"lower": edges["lower"].abc, "upper": edges["upper"].abc, "tip": edges["tip"].abc, "shoulder": sh}
+        new = q.copy()
+        for i, (a, b) in enumerate((("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))):
+            if lines[a] is None or lines[b] is None:
+                continue
+            p = intersect(lines[a], lines[b])
+            if p is not None and np.hypot(*(p - q[i])) < 2.5 * search:
+                new[i] = p
+        q = new
+    wsum = sum(WEIGHTS[k] for k in per)
+    support = sum(WEIGHTS[k] * min(v / 0.8, 1.0) for k, v in per.items()) / max(wsum, 1e-9)
+    return q, float(support), per
 
 
-def _is_different(qa: np.ndarray, qb: np.ndarray, tol: float) -> bool:
-    return float(np.max(np.linalg.norm(qa - qb, axis=1))) > tol
+def _shoulder_line(edges: dict) -> np.ndarray | None:
+    """The shoulder: one line through the handle's proud edges either side of the blade."""
+    fits = [edges[k] for k in ("shoulder_lo", "shoulder_hi") if k in edges and edges[k].abc is not None]
+    if not fits:
+        return None
+    best = max(fits, key=lambda e: e.support)
+    return best.abc
+
+
+def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
+    """Reduced-photo px at factor ``f_from`` → px at factor ``f_to`` (pixel centres)."""
+    return (quad + 0.5) / f_from * f_to - 0.5
+
+
+def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng) -> dict:
+    """Move the outline from the silhouette to the face edges (full resolution, wall-aware)."""
+    cur = {k: np.asarray(v, float) for k, v in corners.items()}
+    size = (gray.shape[1], gray.shape[0])
+    for extra in (6.0, 3.0):
+        H = homography(rf.blade_frame(blank), rf.corners_array(cur))
+        ppm = rf.px_per_mm(H, blank)
+        fits = {}
+        for name in ("lower", "upper", "tip", "shoulder"):
+            base, nrm, _ = rf._line_profiles(blank, name, 1.0)
+            if len(base) == 0:
+                fits[name] = None
+                continue
+            wall = np.abs(wall_offsets(H, size, blank.thickness, base, np.tile(nrm, (len(base), 1))))
+            search = float(np.max(wall) * ppm + extra)
+            fits[name] = rf._trace_line(gray, H, blank, name, ppm, search, rng)[0]
+        nxt = {}
+        for c in CORNER_NAMES:
+            a, b = (fits[n] for n in rf.LINE_OF[c])
+            p = None
+            if a is not None and b is not None and a.ok and b.ok:
+                p = intersect(a.abc, b.abc)
+            nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 4 * extra + 10 else cur[c]
+        cur = nxt
+    return {k: (float(v[0]), float(v[1])) for k, v in cur.items()}
 
 
 def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) -> AutoCorners:
@@ -309,52 +215,40 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     Raises ``ValueError`` when no straight edge long enough to be a blade is found at all.
     """
     gray = to_gray(image)
-    H0, W0 = gray.shape
-    f = min(1.0, WORK_SIDE / max(H0, W0))
-    small = cv2.resize(gray, (max(1, round(W0 * f)), max(1, round(H0 * f))), interpolation=cv2.INTER_AREA) if f < 1 else gray
-    fx, fy = small.shape[1] / W0, small.shape[0] / H0
-    gx, gy, noise = _gradients(small)
-    lines = _lines(small, noise)
-    if not lines:
+    small, f_small = bladefind.reduce(image)
+    hyps = bladefind.search(small, blank, top=VERIFY_TOP)
+    if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
-    frame = blade_frame(blank)
-    scorer = _Scorer(gx, gy, noise, blank)
-    quads, owner = _hypotheses(lines, blank)
-    side = float(max(small.shape))
-    scores = np.concatenate([scorer.score(_homs(frame, quads[i:i + 2000])) for i in range(0, len(quads), 2000)])
-    order = np.argsort(-scores)
-    picked, seen = [], set()
-    for i in order:
-        if owner[i] in seen:
-            continue
-        seen.add(owner[i])
-        if all(_is_different(quads[i], quads[j], 0.02 * side) for j in picked):
-            picked.append(i)
-        if len(picked) >= TOP_POLISH:
-            break
-    polished = [_polish(scorer, frame, quads[i], side) for i in picked]
-    polished.sort(key=lambda t: -t[1])
-    best_q, best_s = polished[0]
-    rival = max((s for q, s in polished[1:] if _is_different(q, best_q, 0.03 * side)), default=0.0)
-    margin = (best_s - rival) / max(best_s, 1e-9)
-    to_full = lambda p: ((p[0] + 0.5) / fx - 0.5, (p[1] + 0.5) / fy - 0.5)  # noqa: E731
-    coarse = {n: tuple(map(float, to_full(best_q[i]))) for i, n in enumerate(CORNER_NAMES)}
+    mid, f_mid = bladefind.reduce(image, MID_SIDE)
+    m = bladefind.BladeModel(blank)
+    rng = np.random.default_rng(0)
+    fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small) for h in hyps), key=lambda h: -h.score)
+    top = fine[0]
+    tol = 0.05 * np.hypot(*(top.quad[1] - top.quad[0]))
+    rival = max((h.score for h in fine[1:] if np.max(np.linalg.norm(h.quad - top.quad, axis=1)) > tol), default=0.0)
+    margin = (top.score - rival) / max(abs(top.score), 1e-9)
+    quad_full = _to_scale(top.quad, f_mid, 1.0)
+    wpx = float(np.hypot(*(quad_full[3] - quad_full[0])))
+    quad_full, _, _ = _verify(gray, quad_full, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
     corners = dict(coarse)
     modes = dict.fromkeys(CORNER_NAMES, "coarse")
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
+        corners = _face_pass(gray, blank, corners, rng)
         for _ in range(REFINE_PASSES):
-            cr = refine_corners(gray, blank, corners)
+            cr = rf.refine_corners(gray, blank, corners)
             moved = max(cr.moved_px.values())
             corners, modes, sigma = cr.corners, cr.mode, cr.sigma_px
             if moved < 0.05:
                 break
-    m = float(np.clip(margin / MARGIN_FULL, 0.0, 1.0))
+    # trusted only as far as the outline clearly beats every different one and each corner
+    # rests on two fitted edge lines
+    trust = float(np.clip(margin / MARGIN_FULL, 0, 1))
     confidence = {}
     for n in CORNER_NAMES:
-        base = conf.corner_confidence(modes[n] == "intersection", sigma[n]) if modes[n] == "intersection" else 0.3
-        confidence[n] = float(base * m)
+        base = conf.corner_confidence(True, sigma[n]) if modes[n] == "intersection" else 0.3
+        confidence[n] = float(base * trust)
     return AutoCorners(corners={n: (float(corners[n][0]), float(corners[n][1])) for n in CORNER_NAMES},
-                       confidence=confidence, score=best_s, margin=float(margin), coarse=coarse,
+                       confidence=confidence, score=float(top.score), margin=float(margin), coarse=coarse,
                        modes=dict(modes), sigma_px=dict(sigma))
-

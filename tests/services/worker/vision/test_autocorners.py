@@ -1,4 +1,4 @@
-"""Automatic corners on synthetic photos: a proposal is within 3 px of the truth or flagged."""
+"""Automatic corners: a proposal is within 3 px of the truth or flagged; a plain key is found."""
 
 from __future__ import annotations
 
@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 
 from services.worker.synth.scene import synthesize
+from services.worker.vision import bladefind
 from services.worker.vision.annotate import improve_annotations
-from services.worker.vision.autocorners import find_corners, outline_model
+from services.worker.vision.autocorners import find_corners
 from services.worker.vision.confidence import LOW
 from shared.errors import UserError
 from shared.schemas.annotations import Annotations
 from tests.services.worker.reconstruct.conftest import seeded_blanks
+from tests.services.worker.vision.scene import render
 
 
 def _photo(name: str, seed: int, tilt: float):
@@ -23,21 +25,42 @@ def _photo(name: str, seed: int, tilt: float):
     return blank, syn, cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
 
 
+def _worst(corners: dict, truth: dict) -> float:
+    return max(float(np.hypot(*(np.asarray(corners[k]) - np.asarray(truth[k])))) for k in "OPRQ")
+
+
 @pytest.mark.parametrize("name,seed,tilt", [("KW1", 4101, 0.0), ("SC1", 4102, 20.0)])
 def test_a_proposal_is_accurate_or_flagged(name, seed, tilt):
     blank, syn, image = _photo(name, seed, tilt)
     found = find_corners(image, blank)
-    err = max(float(np.hypot(*(np.array(found.corners[k]) - syn.truth["corners_px"][k]))) for k in "OPRQ")
+    err = _worst(found.corners, syn.truth["corners_px"])
     assert set(found.corners) == {"O", "P", "R", "Q"}
     assert all(0.0 <= c <= 1.0 for c in found.confidence.values())
     assert err <= 3.0 or min(found.confidence.values()) < LOW, (err, found.confidence)
 
 
-def test_the_outline_model_has_support_and_vetoes():
-    pts, nrm, wts = outline_model(seeded_blanks()["KW1"])
-    assert pts.shape == nrm.shape and len(wts) == len(pts)
-    assert (wts > 0).any() and (wts < 0).any()
-    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+@pytest.mark.parametrize("name,seed", [("KW1", 3), ("TRK-A", 4)])
+def test_a_plain_flat_key_is_found_to_a_pixel(name, seed):
+    """A flat key (no walls, no shadow) on clutter: found, snapped to its edges, trusted."""
+    blank = seeded_blanks()[name]
+    sc = render(blank, seed)
+    # the test renderer draws the blade frame y-up straight onto y-down pixels, a mirror image
+    # of what a camera above the key sees; mirror it back
+    image = np.ascontiguousarray(sc.image[:, ::-1])
+    w = image.shape[1]
+    truth = {k: (w - 1 - x, y) for k, (x, y) in sc.corners.items()}
+    found = find_corners(image, blank)
+    assert _worst(found.corners, truth) <= 1.0
+    assert min(found.confidence.values()) >= LOW
+
+
+def test_the_strongest_straight_lines_are_the_candidates():
+    img = np.full((300, 400), 100, np.float32)
+    cv2.rectangle(img, (60, 100), (340, 160), 200, -1)  # a long bright strip: two long edges
+    lines = bladefind.candidate_lines(img, max_lines=4)
+    assert len(lines) >= 2
+    ys = sorted(float(p[1] + (200 - p[0]) * u[1] / u[0]) for p, u in lines[:2] if abs(u[0]) > 0.9)
+    assert len(ys) == 2 and abs(ys[0] - 100) < 2 and abs(ys[1] - 160) < 2
 
 
 def test_a_photo_without_straight_edges_is_refused():

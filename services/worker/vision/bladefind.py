@@ -1,0 +1,385 @@
+"""Coarse search for a key's blade in a reduced photo, from the blank's proportions alone.
+
+A key lying on a table shows its blade as a strip with one long straight edge (the lower edge;
+the upper one too where it is uncut) that starts at a wider plate (the handle, proud of the
+blade on both sides: the shoulder) and ends in a short straight edge across it (the tip). Each
+long straight line of the photo (Hough) is a candidate for one of the blade's long edges. For
+each line and each side of it the photo is resampled into a *strip* aligned with the line, so
+that a blade hypothesis is an axis-aligned box there: the lower edge on row 0 from the shoulder
+``a0`` to the tip ``a1``, the blade ``w`` rows wide. Every term of the score is a box sum, read
+from integral images, so millions of (a0, a1, w) are scored exhaustively per strip:
+
+- the long edge is there along the blade and stops at the tip and at the shoulder;
+- the tip is an edge across the strip; the shoulder is an edge across it *outside* the blade
+  (the handle's proud sides), on both sides;
+- the opposite long edge is there (all along for a track key, near the shoulder where a cut
+  key is uncut);
+- the blade's material differs from what lies beside its lower edge and beyond its tip (the
+  table), while the handle's material lies beyond the shoulder on both sides of the edge.
+
+The length:width of the box is the blank's, within a band that allows for perspective. The
+handedness of the photo (a camera above the key never sees it mirrored) fixes, for each tip
+direction, whether the line is the lower or the upper edge, so the box maps to O, P, R, Q.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from shared.schemas.blank import BlankSpec, Cut
+
+WORK_SIDE = 320  # longest side (px) of the reduced photo
+MAX_LINES = 24  # strongest Hough lines (after suppression of near-duplicates) tried as long edges
+BLADE_SPAN = (0.2, 0.7)  # a blade's length as a share of the photo's longest side (the key fills the photo)
+RATIO_BAND = np.linspace(0.72, 1.4, 7)  # apparent length:width over the blank's (perspective)
+PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
+CONTRAST_GREY = 30.0
+SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
+
+
+@dataclass
+class BladeHypothesis:
+    """A blade outline in the reduced photo: corners O, P, R, Q (px), its score and the parts."""
+
+    quad: np.ndarray
+    score: float
+    parts: dict
+    shoulder: np.ndarray  # (2,) px: where the blade's long edge the search ran along starts
+    tip: np.ndarray  # (2,) px: ... and ends
+    inward: np.ndarray  # (2,) unit: from that edge into the blade
+    width: float  # px
+
+
+def reduce(image: np.ndarray, side: int = WORK_SIDE) -> tuple[np.ndarray, float]:
+    """(reduced BGR float32 image, factor reduced/original)."""
+    h, w = image.shape[:2]
+    f = min(1.0, side / max(h, w))
+    img = image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if f < 1.0:
+        img = cv2.resize(img, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    return img.astype(np.float32), f
+
+
+def candidate_lines(gray: np.ndarray, max_lines: int = MAX_LINES) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The strongest straight lines (a point on each, unit direction), strongest first.
+
+    Standard Hough accumulates collinear runs, so a blade edge interrupted by cuts (a
+    double-edge key is straight only near its shoulder and its tip) still votes as one line.
+    """
+    u8 = np.clip(cv2.GaussianBlur(gray, (0, 0), 1.0), 0, 255).astype(np.uint8)
+    med = float(np.median(cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0), cv2.Sobel(gray, cv2.CV_32F, 0, 1))))
+    hi = float(np.clip(4.0 * med, 30, 200))
+    edges = cv2.Canny(u8, hi / 2.5, hi, L2gradient=True)
+    side = max(gray.shape)
+    lines = cv2.HoughLines(edges, 1, np.pi / 360, threshold=max(20, int(0.04 * side)))
+    if lines is None:
+        return []
+    out, kept = [], []
+    for rho, theta in lines[:, 0, :]:
+        dup = False
+        for r2, t2 in kept:
+            dt = abs(theta - t2)
+            if dt < np.radians(2.5) and abs(rho - r2) < 5:
+                dup = True
+            elif abs(dt - np.pi) < np.radians(2.5) and abs(rho + r2) < 5:
+                dup = True
+            if dup:
+                break
+        if dup:
+            continue
+        kept.append((rho, theta))
+        n = np.array([np.cos(theta), np.sin(theta)])
+        out.append((rho * n, np.array([-n[1], n[0]])))
+        if len(out) >= max_lines:
+            break
+    return out
+
+
+class _Strip:
+    """The photo resampled along one line: column a along ``u``, row b across (``n``: into the
+    blade), row ``B`` on the line; integral images of the edge and colour channels."""
+
+    def __init__(self, small: np.ndarray, gray: np.ndarray, p0: np.ndarray, u: np.ndarray, n: np.ndarray,
+                 B: int, cap: float, extent: tuple[float, float] | None = None):
+        h, w = gray.shape
+        if extent is None:  # the line's extent inside the photo
+            ts = []
+            for k, lim in ((0, w - 1), (1, h - 1)):
+                if abs(u[k]) > 1e-9:
+                    ts += [(0 - p0[k]) / u[k], (lim - p0[k]) / u[k]]
+            ts = np.array(ts)
+            pts = p0 + ts[:, None] * u
+            ok = (pts[:, 0] >= -1) & (pts[:, 0] <= w) & (pts[:, 1] >= -1) & (pts[:, 1] <= h)
+            ts = ts[ok]
+            extent = (float(ts.min()), float(ts.max())) if len(ts) else (0.0, 2.0)
+        self.amin = float(extent[0])
+        A = int(max(extent[1] - extent[0], 2))
+        self.A, self.B = A, B
+        self.side = float(max(h, w))
+        self.p0, self.u, self.n = p0, u, n
+        M = np.array([[u[0], n[0], p0[0] + self.amin * u[0] - B * n[0]],
+                      [u[1], n[1], p0[1] + self.amin * u[1] - B * n[1]]], np.float32)
+        size = (A, 2 * B + 1)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        g = cv2.warpAffine(gray, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        col = cv2.warpAffine(small, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        inside = cv2.warpAffine(np.ones_like(gray), M, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        ga = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+        gb = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+        aa, ab = np.abs(ga), np.abs(gb)
+        # an edge running the model's way: across-gradient minus along-gradient, capped
+        eb = np.clip((ab - aa) / cap, 0, 1) * inside
+        ea = np.clip((aa - ab) / cap, 0, 1) * inside
+        eb = cv2.dilate(eb, np.ones((3, 1), np.uint8))  # +-1 row
+        ea = cv2.dilate(ea, np.ones((1, 3), np.uint8))  # +-1 column
+        self.eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
+        self.eb, self.ea = eb, ea
+        self.cb = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(eb, axis=1)], axis=1)  # along rows
+        self.cbw = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(self.eb_wide, axis=1)], axis=1)
+        self.ca = np.concatenate([np.zeros((1, ea.shape[1])), np.cumsum(ea, axis=0)], axis=0)  # along columns
+        self.col = cv2.integral(col.astype(np.float64))  # (2B+2, A+1, 3)
+        self.colsq = cv2.integral(col.astype(np.float64) ** 2)
+
+    def row_mean(self, cum: np.ndarray, b: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> np.ndarray:
+        b = np.clip(np.rint(b).astype(np.intp) + self.B, 0, 2 * self.B)
+        a0 = np.clip(np.rint(a0).astype(np.intp), 0, self.A)
+        a1 = np.clip(np.rint(a1).astype(np.intp), 0, self.A)
+        return (cum[b, a1] - cum[b, a0]) / np.maximum(a1 - a0, 1)
+
+    def col_mean(self, a: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+        a = np.clip(np.rint(a).astype(np.intp), 0, self.A - 1)
+        b0 = np.clip(np.rint(b0).astype(np.intp) + self.B, 0, 2 * self.B + 1)
+        b1 = np.clip(np.rint(b1).astype(np.intp) + self.B, 0, 2 * self.B + 1)
+        return (self.ca[b1, a] - self.ca[b0, a]) / np.maximum(b1 - b0, 1)
+
+    def box_colour(self, a0, a1, b0, b1) -> np.ndarray:
+        """(m, 3) mean colour of boxes [a0, a1) x [b0, b1) (strip px; b relative to the line)."""
+        return self._box(self.col, a0, a1, b0, b1)
+
+    def _box(self, c, a0, a1, b0, b1) -> np.ndarray:
+        a0 = np.clip(np.rint(a0).astype(np.intp), 0, self.A - 1)
+        a1 = np.clip(np.rint(a1).astype(np.intp), 0, self.A)
+        b0 = np.clip(np.rint(b0).astype(np.intp) + self.B, 0, 2 * self.B)
+        b1 = np.clip(np.rint(b1).astype(np.intp) + self.B, 0, 2 * self.B + 1)
+        a1 = np.maximum(a1, a0 + 1)
+        b1 = np.maximum(b1, b0 + 1)
+        s = c[b1, a1] - c[b0, a1] - c[b1, a0] + c[b0, a0]
+        return s / ((a1 - a0) * (b1 - b0))[:, None]
+
+    def box_stats(self, a0, a1, b0, b1) -> tuple[np.ndarray, np.ndarray]:
+        """Mean colour (m, 3) and colour variance (m,) of boxes."""
+        mu = self.box_colour(a0, a1, b0, b1)
+        sq = self._box(self.colsq, a0, a1, b0, b1)
+        return mu, np.maximum(sq.sum(axis=1) - (mu ** 2).sum(axis=1), 0.0)
+
+    def to_image(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self.p0 + (self.amin + np.asarray(a, float))[..., None] * self.u + np.asarray(b, float)[..., None] * self.n
+
+
+def _flip(s: _Strip) -> _Strip:
+    """The same strip read from its other end (the tip on the other side)."""
+    f = object.__new__(_Strip)
+    f.A, f.B, f.side = s.A, s.B, s.side
+    f.p0, f.u, f.n = s.p0, -s.u, s.n
+    f.amin = -(s.amin + s.A - 1)
+    f.eb, f.ea, f.eb_wide = s.eb[:, ::-1], s.ea[:, ::-1], s.eb_wide[:, ::-1]
+    f.cb = s.cb[:, -1:] - s.cb[:, ::-1]
+    f.cbw = s.cbw[:, -1:] - s.cbw[:, ::-1]
+    f.ca = s.ca[:, ::-1]
+    c = s.col  # integral over [0, a): reversed = total - integral over [0, A - a)
+    f.col = c[:, -1:, :] - c[:, ::-1, :]
+    c = s.colsq
+    f.colsq = c[:, -1:, :] - c[:, ::-1, :]
+    return f
+
+
+def _differ(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """0..1: how clearly two mean colours (m, 3) differ."""
+    return 1.0 - np.exp(-np.linalg.norm(p - q, axis=1) / CONTRAST_GREY)
+
+
+class BladeModel:
+    """The blank's proportions as used by the score."""
+
+    def __init__(self, blank: BlankSpec):
+        self.ratio = blank.length / blank.width
+        self.over = max((blank.handle.width - blank.width) / 2, 0.0) / blank.width  # proud shoulder, of w
+        self.cut = blank.cut
+        self.handle_len = blank.handle.length / blank.width
+        self.handle_wid = blank.handle.width / blank.width
+        if blank.cut is Cut.track:
+            self.upper_span = (0.05, 0.95)  # of the length from the shoulder: the whole upper edge
+        elif blank.bitting is not None:
+            first = max(blank.bitting.first_cut - 0.5 * blank.bitting.spacing, 0.5)
+            self.upper_span = (0.03, min(0.9 * first / blank.length, 0.5))
+        else:
+            self.upper_span = (0.03, 0.12)
+        # the lower edge: straight all along unless it is cut too
+        self.lower_straight = blank.cut is not Cut.double_edge
+
+
+def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 8,
+                tips: tuple[float, float] | None = None, step: float = 2.0,
+                ratios: np.ndarray = RATIO_BAND) -> list[tuple[float, float, float, float, dict]]:
+    """Best (score, a0, a1, w, parts) boxes of one strip, tip towards +a (within ``tips``)."""
+    A = s.A
+    line = s.cb[s.B]  # cumulative support on the line itself
+    lo_t, hi_t = tips if tips is not None else (2, A - 1)
+    a1 = np.arange(max(lo_t, 2), min(hi_t, A - 1), step, dtype=float)
+    ln = np.arange(lmin, min(lmax, A), step, dtype=float)
+    if len(a1) == 0 or len(ln) == 0:
+        return []
+    A1, LN = np.meshgrid(a1, ln, indexing="ij")
+    A0 = A1 - LN
+    ok = A0 >= 0
+    A1, LN, A0 = A1[ok], LN[ok], A0[ok]
+    if len(A1) == 0:
+        return []
+
+    def seg(x0, x1):
+        i0 = np.clip(np.rint(x0).astype(np.intp), 0, A)
+        i1 = np.clip(np.rint(x1).astype(np.intp), 0, A)
+        return (line[i1] - line[i0]) / np.maximum(i1 - i0, 1), i1 > i0
+
+    # the long edge must run the blade's whole length: its weakest third counts
+    thirds = [seg(A0 + (0.03 + 0.313 * j) * LN, A0 + (0.03 + 0.313 * (j + 1)) * LN)[0] for j in range(3)]
+    on = np.minimum.reduce(thirds) if m.lower_straight else np.mean(thirds, axis=0)
+    past_tip, v1 = seg(A1 + 0.04 * LN, A1 + 0.3 * LN)
+    into_handle, v0 = seg(A0 - 0.3 * LN, A0 - 0.04 * LN)
+    w0 = LN / m.ratio
+    tip = s.col_mean(A1, 0.15 * w0, 0.75 * w0)
+    pre = on - 0.6 * np.where(v1, past_tip, 0) - 0.6 * np.where(v0, into_handle, 0) + 0.8 * tip
+    order = np.argsort(-pre)[:PRUNE]
+    A0, A1, LN = A0[order], A1[order], LN[order]
+    on, past_tip, into_handle = on[order], np.where(v1, past_tip, 0)[order], np.where(v0, into_handle, 0)[order]
+    k = len(A0)
+    R = ratios
+    A0 = np.repeat(A0, len(R))
+    A1 = np.repeat(A1, len(R))
+    LN = np.repeat(LN, len(R))
+    on, past_tip, into_handle = (np.repeat(v, len(R)) for v in (on, past_tip, into_handle))
+    W = LN / (m.ratio * np.tile(R, k))
+    tip = s.col_mean(A1, 0.15 * W, 0.75 * W)
+    ov = m.over * W
+    sh_lo = s.col_mean(A0, -0.85 * ov, -0.15 * ov)
+    sh_hi = s.col_mean(A0, W + 0.15 * ov, W + 0.85 * ov)
+    u0, u1 = m.upper_span
+    upper = s.row_mean(s.cbw, W, A0 + u0 * LN, A0 + u1 * LN)
+    # regions: the blade's lower band, the table below it, the table beyond the tip, the handle
+    # on both sides past the shoulder and the table beside the blade there
+    lo, hi = A0 + 0.08 * LN, A1 - 0.08 * LN
+    inner, v_in = s.box_stats(lo, hi, 0.08 * W, 0.25 * W)
+    below, _ = s.box_stats(lo, hi, -0.25 * W, -0.08 * W)
+    near_tip, _ = s.box_stats(A1 - 0.4 * W, A1 - 0.08 * W, 0.1 * W, 0.4 * W)
+    beyond, _ = s.box_stats(A1 + 0.08 * W, A1 + 0.4 * W, 0.1 * W, 0.5 * W)
+    h_lo, _ = s.box_stats(A0 - 0.8 * ov, A0 - 0.2 * ov, -0.5 * ov, -0.12 * ov)
+    h_hi, _ = s.box_stats(A0 - 0.8 * ov, A0 - 0.2 * ov, W + 0.12 * ov, W + 0.5 * ov)
+    s_lo, _ = s.box_stats(A0 + 0.2 * ov, A0 + 0.8 * ov, -0.5 * ov, -0.12 * ov)
+    s_hi, _ = s.box_stats(A0 + 0.2 * ov, A0 + 0.8 * ov, W + 0.12 * ov, W + 0.5 * ov)
+    hl = m.handle_len * W
+    hw = m.handle_wid * W
+    core, v_core = s.box_stats(A0 - 0.65 * hl, A0 - 0.1 * hl, 0.5 * W - 0.3 * hw, 0.5 * W + 0.3 * hw)
+    handle_reg = np.exp(-np.sqrt(v_core) / CONTRAST_GREY) * np.minimum(_differ(core, below), _differ(core, beyond))
+    u0, u1 = m.upper_span
+    sa, sb = A0 + max(u0, 0.05) * LN, A0 + max(u1, 0.15) * LN
+    under_top, _ = s.box_stats(sa, sb, 0.75 * W, 0.94 * W)
+    above_top, _ = s.box_stats(sa, sb, 1.06 * W, 1.25 * W)
+    c_above = _differ(under_top, above_top)
+    c_below = _differ(inner, below)
+    c_tip = _differ(near_tip, beyond)
+    shoulder_reg = np.minimum(_differ(h_lo, s_lo), _differ(h_hi, s_hi)) * (1 - _differ(h_lo, h_hi))
+    flat = np.exp(-np.sqrt(v_in) / CONTRAST_GREY)
+    lw = 1.0 if m.lower_straight else 0.5
+    score = (lw * on + 0.8 * tip + 0.5 * (sh_lo + sh_hi) + 0.5 * upper
+             + 0.6 * c_below + 0.6 * c_above + 0.6 * c_tip + 1.0 * shoulder_reg + 0.3 * flat + 1.0 * handle_reg
+             - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
+    c_handle = handle_reg
+    best = np.argsort(-score)[:keep]
+    out = []
+    for i in best:
+        parts = {"line": float(on[i]), "tip": float(tip[i]), "shoulder": float(0.5 * (sh_lo[i] + sh_hi[i])),
+                 "upper": float(upper[i]), "c_below": float(c_below[i]), "c_above": float(c_above[i]), "c_tip": float(c_tip[i]),
+                 "c_handle": float(c_handle[i]), "past_tip": float(past_tip[i]), "into_handle": float(into_handle[i])}
+        out.append((float(score[i]), float(A0[i]), float(A1[i]), float(W[i]), parts))
+    return out
+
+
+def _quad(s: _Strip, a0: float, a1: float, w: float) -> np.ndarray:
+    """O, P, R, Q (reduced px) of the box; which long edge the line is follows from handedness."""
+    lo0, lo1 = s.to_image(a0, 0.0), s.to_image(a1, 0.0)
+    hi1, hi0 = s.to_image(a1, w), s.to_image(a0, w)
+    d, e = lo1 - lo0, hi0 - lo0
+    if d[0] * e[1] - d[1] * e[0] < 0:  # the line is the lower edge: O P R Q turn as a photo shows them
+        return np.array([lo0, lo1, hi1, hi0])
+    return np.array([hi0, hi1, lo1, lo0])  # the line is the upper edge
+
+
+def _hypothesis(strip: _Strip, sc: float, a0: float, a1: float, w: float, parts: dict) -> BladeHypothesis:
+    return BladeHypothesis(_quad(strip, a0, a1, w), sc, parts, strip.to_image(a0, 0.0), strip.to_image(a1, 0.0),
+                           strip.n.copy(), w)
+
+
+def _context(small: np.ndarray, blank: BlankSpec):
+    gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+    gray = cv2.GaussianBlur(gray, (0, 0), 0.8)
+    mag = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0) / 8, cv2.Sobel(gray, cv2.CV_32F, 0, 1) / 8)
+    cap = float(max(np.percentile(mag, 95), 4.0))
+    return gray, cap, BladeModel(blank)
+
+
+def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: float) -> BladeHypothesis:
+    """The best outline near ``h`` (found in a photo ``scale`` times smaller) in ``small``.
+
+    The strip is rebuilt along the hypothesis' own edge at this resolution and the box searched
+    in a window around it, one pixel at a time, so the tip, the shoulder and the width move to
+    where this resolution puts them.
+    """
+    gray, cap, m = _context(small, blank)
+    s0 = (h.shoulder + 0.5) * scale - 0.5
+    t0 = (h.tip + 0.5) * scale - 0.5
+    ln = float(np.hypot(*(t0 - s0)))
+    u = (t0 - s0) / ln
+    w = h.width * scale
+    hl = m.handle_len * w
+    pad = 0.25 * ln
+    B = int(w * (1 + m.over) * 1.2 + 6)
+    st = _Strip(small, gray, s0, u, h.inward, B, cap, extent=(-hl - pad, ln + pad))
+    a1 = ln + hl + pad  # the tip's column in the strip
+    k = ln / (m.ratio * w)
+    ratios = np.unique(np.concatenate([np.linspace(0.9, 1.1, 5) * k, RATIO_BAND]))
+    found = score_strip(st, m, 0.88 * ln, 1.12 * ln, keep=1, tips=(a1 - 0.08 * ln, a1 + 0.08 * ln), step=1.0,
+                        ratios=ratios)
+    if not found:
+        return h
+    sc, a0, a1, wb, parts = found[0]
+    return _hypothesis(st, sc, a0, a1, wb, parts)
+
+
+def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypothesis]:
+    """The best blade outlines in a reduced BGR photo, best first (distinct outlines only)."""
+    gray, cap, m = _context(small, blank)
+    side = max(gray.shape)
+    lmin, lmax = BLADE_SPAN[0] * side, BLADE_SPAN[1] * side
+    wmax = lmax / (m.ratio * RATIO_BAND[0])
+    B = int(min(wmax * (1 + m.over) + 4, side))
+    found = []
+    for p0, u in candidate_lines(gray):
+        for sgn in (1.0, -1.0):
+            n = sgn * np.array([-u[1], u[0]])
+            st = _Strip(small, gray, p0, u, n, B, cap)
+            for strip in (st, _flip(st)):
+                for sc, a0, a1, w, parts in score_strip(strip, m, lmin, lmax, keep=3):
+                    found.append(_hypothesis(strip, sc, a0, a1, w, parts))
+    found.sort(key=lambda h: -h.score)
+    out: list[BladeHypothesis] = []
+    for h in found:
+        tol = 0.05 * np.linalg.norm(h.quad[1] - h.quad[0])
+        if all(np.max(np.linalg.norm(h.quad - o.quad, axis=1)) > tol for o in out):
+            out.append(h)
+        if len(out) >= top:
+            break
+    return out
