@@ -2,22 +2,23 @@
 
 Three stages, coarse to fine, each on the resolution its question needs:
 
-1. **Search** (``bladefind``, photo reduced to 400 px): blade outlines along the photo's long
-   straight lines, scored exhaustively by the blank's proportions (a strip of the blade's
-   length:width that ends in a tip and starts at a handle proud of it on both sides, with the
-   blade's material unlike the table beside it and beyond its tip).
-2. **Verification** (photo reduced to ``MID_SIDE`` px): for the best few outlines, each of the
-   blade's boundary lines (lower and upper edge, tip, the handle's proud shoulder) is traced
-   across its whole length and fitted as a straight line (RANSAC); the outline moves to the
-   lines' intersections, and its support (the share of profiles on each fitted line) ranks the
-   outlines: a ruler or a paper's edge has no tip and no shoulder where a blade must have them.
-3. **Face edges at full resolution**: the key's side walls show beside the face under tilt, and
-   the outline found so far is the silhouette (wall and face). From the camera implied by the
-   outline (``walls``), each line is re-traced with a search reaching over the predicted wall,
-   keeping the face's edge (``refine``'s line tracer), then ``refine_corners`` polishes.
+1. **Search** (``bladefind.search``, photo reduced to ``bladefind.WORK_SIDE`` px): blade
+   outlines along the photo's long straight lines, scored exhaustively by the blank's
+   proportions (a strip of the blade's length:width that ends in a tip and starts at a handle
+   proud of it on both sides, with the blade's material unlike the table beside it and beyond
+   its tip).
+2. **Rescore** (``bladefind.rescore``, ``MID_SIDE`` px): the best few outlines searched again
+   pixel by pixel around themselves; the best one's lead over the best different one is the
+   ``margin``.
+3. **Full resolution**: each boundary line (lower and upper edge, tip, the handle's proud
+   shoulder) is traced across its length and fitted as a straight line, keeping the outermost
+   strong one (inside its outline a key has straight edges too: a groove's walls, warding
+   grooves), so the outline lands on the key's silhouette; then, from the camera the outline
+   implies (``walls``), each line is re-traced over the predicted side wall keeping the face's
+   edge (``refine``'s line tracer), and ``refine_corners`` polishes.
 
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
-sigma), times the verified outline's support and its lead over the best different outline.
+sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted.
 """
 
 from __future__ import annotations
@@ -34,12 +35,13 @@ from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec
 
 CORNER_NAMES = rf.CORNER_NAMES
-MID_SIDE = 800  # longest side (px) of the photo the outlines are verified on
-VERIFY_TOP = 12  # coarse outlines verified
-VERIFY_SEARCH = (12.0, 5.0)  # half-range (mid px) of the line search, per pass
+MID_SIDE = 800  # longest side (px) of the photo the outlines are rescored on
+VERIFY_TOP = 12  # coarse outlines rescored
 WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of the blade's width
 OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
 RANSAC_ITER = 120
+SHOULDER_REACH = 0.35  # of the handle's overhang: the straight part of a shoulder beside the blade
+WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
 REFINE_PASSES = 3  # full-resolution refine_corners passes
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
@@ -74,7 +76,7 @@ class _Edge:
 
 
 def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
-           step: float = 2.0) -> _Edge:
+           step: float = 2.0, skip: tuple[float, float] | None = None) -> _Edge:
     """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
 
     With ``outward`` (a unit vector away from the key), of the straight edges found (the
@@ -89,6 +91,8 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
     u = d / ln
     nrm = np.array([-u[1], u[0]])
     t = np.arange(0.5 * step, ln, step)
+    if skip is not None:  # a stretch (share of p → q) where this line has no evidence
+        t = t[(t < skip[0] * ln) | (t > skip[1] * ln)]
     base = p + t[:, None] * u
     hits = find_edges(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), search, 0.5, k=4)
     pts = (base[:, None, :] + np.nan_to_num(hits.offset)[..., None] * nrm).reshape(-1, 2)
@@ -117,17 +121,20 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
     return _Edge(best.abc, best.inliers / len(base))
 
 
-def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
     """Where each boundary line's evidence lies on an outline O, P, R, Q (px)."""
     O, P, R, Q = quad
     up = Q - O
     w = float(np.hypot(*up))
     e = up / max(w, 1e-9)
     ov = m.over * w
-    segs = {"lower": (O, P), "upper": (Q, R), "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P))}
+    segs = {"lower": (O, P, None), "upper": (Q, R, None), "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P), None)}
     if ov > 2:
-        segs["shoulder_lo"] = (O - 0.9 * ov * e, O - 0.15 * ov * e)
-        segs["shoulder_hi"] = (Q + 0.15 * ov * e, Q + 0.9 * ov * e)
+        # one line through the handle's proud edges either side of the blade, only next to it
+        # (further out a handle's outline rounds off)
+        a, b = O - SHOULDER_REACH * ov * e, Q + SHOULDER_REACH * ov * e
+        span = float(np.hypot(*(b - a)))
+        segs["shoulder"] = (a, b, ((SHOULDER_REACH - 0.04) * ov / span, 1 - (SHOULDER_REACH - 0.04) * ov / span))
     return segs
 
 
@@ -138,23 +145,22 @@ def _outwards(quad: np.ndarray) -> dict[str, np.ndarray]:
     def unit(v):
         return v / max(float(np.hypot(*v)), 1e-9)
     along, across = unit(P - O), unit(Q - O)
-    return {"lower": -across, "upper": across, "tip": along, "shoulder_lo": -along, "shoulder_hi": -along}
+    return {"lower": -across, "upper": across, "tip": along, "shoulder": -along}
 
 
-WEIGHTS = {"lower": 1.0, "upper": 0.5, "tip": 1.0, "shoulder_lo": 0.6, "shoulder_hi": 0.6}
+WEIGHTS = {"lower": 1.0, "upper": 0.5, "tip": 1.0, "shoulder": 1.0}
 
 
 def _verify(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng,
-            searches: tuple[float, ...] = VERIFY_SEARCH) -> tuple[np.ndarray, float, dict]:
+            searches: tuple[float, ...]) -> tuple[np.ndarray, float, dict]:
     """Trace the outline's lines, move it to their intersections; (quad, support 0..1, per line)."""
     q = quad.copy()
     per = {}
     for search in searches:
         out = _outwards(q) if search == searches[0] else {}
-        edges = {k: _trace(gray, a, b, search, rng, out.get(k)) for k, (a, b) in _segments(q, m).items()}
+        edges = {k: _trace(gray, a, b, search, rng, out.get(k), skip=sk) for k, (a, b, sk) in _segments(q, m).items()}
         per = {k: e.support for k, e in edges.items()}
-        sh = _shoulder_line(edges)
-        lines = {"lower": edges["lower"].abc, "upper": edges["upper"].abc, "tip": edges["tip"].abc, "shoulder": sh}
+        lines = {k: (edges[k].abc if k in edges else None) for k in ("lower", "upper", "tip", "shoulder")}
         new = q.copy()
         for i, (a, b) in enumerate((("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))):
             if lines[a] is None or lines[b] is None:
@@ -168,45 +174,61 @@ def _verify(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng,
     return q, float(support), per
 
 
-def _shoulder_line(edges: dict) -> np.ndarray | None:
-    """The shoulder: one line through the handle's proud edges either side of the blade."""
-    fits = [edges[k] for k in ("shoulder_lo", "shoulder_hi") if k in edges and edges[k].abc is not None]
-    if not fits:
-        return None
-    best = max(fits, key=lambda e: e.support)
-    return best.abc
-
-
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     """Reduced-photo px at factor ``f_from`` → px at factor ``f_to`` (pixel centres)."""
     return (quad + 0.5) / f_from * f_to - 0.5
 
 
 def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng) -> dict:
-    """Move the outline from the silhouette to the face edges (full resolution, wall-aware)."""
+    """Move the outline from the silhouette to the face edges (full resolution, wall-aware).
+
+    Only lines beside which the camera sees a side wall move: their search reaches just over
+    the predicted wall (``refine``'s tracer keeps the face's edge, not the wall's far one); a
+    wider or repeated search would walk on inwards to edges inside the face.
+    """
     cur = {k: np.asarray(v, float) for k, v in corners.items()}
     size = (gray.shape[1], gray.shape[0])
-    for extra in (6.0, 3.0):
-        H = homography(rf.blade_frame(blank), rf.corners_array(cur))
-        ppm = rf.px_per_mm(H, blank)
-        fits = {}
-        for name in ("lower", "upper", "tip", "shoulder"):
-            base, nrm, _ = rf._line_profiles(blank, name, 1.0)
-            if len(base) == 0:
-                fits[name] = None
-                continue
-            wall = np.abs(wall_offsets(H, size, blank.thickness, base, np.tile(nrm, (len(base), 1))))
-            search = float(np.max(wall) * ppm + extra)
-            fits[name] = rf._trace_line(gray, H, blank, name, ppm, search, rng)[0]
-        nxt = {}
-        for c in CORNER_NAMES:
-            a, b = (fits[n] for n in rf.LINE_OF[c])
-            p = None
-            if a is not None and b is not None and a.ok and b.ok:
-                p = intersect(a.abc, b.abc)
-            nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 4 * extra + 10 else cur[c]
-        cur = nxt
-    return {k: (float(v[0]), float(v[1])) for k, v in cur.items()}
+    H = homography(rf.blade_frame(blank), rf.corners_array(cur))
+    ppm = rf.px_per_mm(H, blank)
+    fits, moved = {}, {}
+    for name in ("lower", "upper", "tip", "shoulder"):
+        base, nrm, _ = rf._line_profiles(blank, name, 1.0)
+        fits[name], moved[name] = None, False
+        if len(base) == 0:
+            continue
+        wall = -rf.FACE_SIDE[name] * wall_offsets(H, size, blank.thickness, base, np.tile(nrm, (len(base), 1)))
+        wall_px = float(np.max(wall)) * ppm  # > 0: the wall shows outside the face
+        if wall_px < WALL_MIN_PX:
+            continue
+        fits[name] = rf._trace_line(gray, H, blank, name, ppm, wall_px + 2.0, rng)[0]
+        moved[name] = True
+    nxt = {}
+    for c in CORNER_NAMES:
+        names = rf.LINE_OF[c]
+        if not any(moved[n] for n in names):
+            nxt[c] = cur[c]
+            continue
+        lines = []
+        for n in names:
+            f = fits[n]
+            if moved[n] and f is not None and f.ok:
+                lines.append(f.abc)
+            elif not moved[n]:
+                lines.append(_line_through(cur, n))
+            else:
+                lines.append(None)
+        p = intersect(lines[0], lines[1]) if lines[0] is not None and lines[1] is not None else None
+        nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * blank.width * ppm else cur[c]
+    return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
+
+
+def _line_through(corners: dict, name: str) -> np.ndarray:
+    """The current outline's boundary line ``name`` as a x + b y + c = 0."""
+    ends = {"lower": ("O", "P"), "upper": ("Q", "R"), "tip": ("P", "R"), "shoulder": ("O", "Q")}[name]
+    p, q = (np.asarray(corners[k], float) for k in ends)
+    d = q - p
+    n = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-9)
+    return np.array([n[0], n[1], -n @ p])
 
 
 def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) -> AutoCorners:
