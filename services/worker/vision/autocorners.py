@@ -128,7 +128,10 @@ def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
     w = float(np.hypot(*up))
     e = up / max(w, 1e-9)
     ov = m.over * w
-    segs = {"lower": (O, P, None), "upper": (Q, R, None), "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P), None)}
+    u0, u1 = m.upper_span  # a cut edge is straight only where it is uncut, next to the shoulder
+    segs = {"lower": (O, P, None) if m.lower_straight else (O + u0 * (P - O), O + u1 * (P - O), None),
+            "upper": (Q + u0 * (R - Q), Q + u1 * (R - Q), None),
+            "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P), None)}
     if ov > 2:
         # one line through the handle's proud edges either side of the blade, only next to it
         # (further out a handle's outline rounds off)
