@@ -270,7 +270,7 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     u0, u1 = m.upper_span
     upper = s.row_mean(s.cbw, W, A0 + u0 * LN, A0 + u1 * LN)
     # regions: the blade's lower band, the table below it, the table beyond the tip, the handle
-    # on both sides past the shoulder and the table beside the blade there
+    # on both sides past the shoulder and the table beside the blade there, the handle's plate
     lo, hi = A0 + 0.08 * LN, A1 - 0.08 * LN
     inner, v_in = s.box_stats(lo, hi, 0.08 * W, 0.25 * W)
     below, _ = s.box_stats(lo, hi, -0.25 * W, -0.08 * W)
@@ -284,7 +284,7 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     hw = m.handle_wid * W
     core, v_core = s.box_stats(A0 - 0.65 * hl, A0 - 0.1 * hl, 0.5 * W - 0.3 * hw, 0.5 * W + 0.3 * hw)
     handle_reg = np.exp(-np.sqrt(v_core) / CONTRAST_GREY) * np.minimum(_differ(core, below), _differ(core, beyond))
-    u0, u1 = m.upper_span
+    # above the upper edge where it is uncut lies the table, not more blade
     sa, sb = A0 + max(u0, 0.05) * LN, A0 + max(u1, 0.15) * LN
     under_top, _ = s.box_stats(sa, sb, 0.75 * W, 0.94 * W)
     above_top, _ = s.box_stats(sa, sb, 1.06 * W, 1.25 * W)
@@ -297,13 +297,12 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     score = (lw * on + 0.8 * tip + 0.5 * (sh_lo + sh_hi) + 0.5 * upper
              + 0.6 * c_below + 0.6 * c_above + 0.6 * c_tip + 1.0 * shoulder_reg + 0.3 * flat + 1.0 * handle_reg
              - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
-    c_handle = handle_reg
     best = np.argsort(-score)[:keep]
     out = []
     for i in best:
         parts = {"line": float(on[i]), "tip": float(tip[i]), "shoulder": float(0.5 * (sh_lo[i] + sh_hi[i])),
                  "upper": float(upper[i]), "c_below": float(c_below[i]), "c_above": float(c_above[i]), "c_tip": float(c_tip[i]),
-                 "c_handle": float(c_handle[i]), "past_tip": float(past_tip[i]), "into_handle": float(into_handle[i])}
+                 "handle": float(handle_reg[i]), "shoulder_region": float(shoulder_reg[i]), "past_tip": float(past_tip[i]), "into_handle": float(into_handle[i])}
         out.append((float(score[i]), float(A0[i]), float(A1[i]), float(W[i]), parts))
     return out
 
@@ -323,7 +322,8 @@ def _hypothesis(strip: _Strip, sc: float, a0: float, a1: float, w: float, parts:
                            strip.n.copy(), w)
 
 
-def _context(small: np.ndarray, blank: BlankSpec):
+def _context(small: np.ndarray, blank: BlankSpec) -> tuple[np.ndarray, float, BladeModel]:
+    """(smoothed grey, edge cap, model): an edge as strong as the photo's 95th percentile counts fully."""
     gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
     gray = cv2.GaussianBlur(gray, (0, 0), 0.8)
     mag = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0) / 8, cv2.Sobel(gray, cv2.CV_32F, 0, 1) / 8)

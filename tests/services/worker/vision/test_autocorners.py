@@ -54,6 +54,17 @@ def test_a_plain_flat_key_is_found_to_a_pixel(name, seed):
     assert min(found.confidence.values()) >= LOW
 
 
+def test_every_outline_turns_as_a_camera_above_the_key_sees_it():
+    blank = seeded_blanks()["KW1"]
+    image = np.ascontiguousarray(render(blank, 3).image[:, ::-1])
+    small, _ = bladefind.reduce(image)
+    hyps = bladefind.search(small, blank, top=20)
+    assert hyps
+    for h in hyps:  # O -> P -> R -> Q anticlockwise as drawn y-up: negative cross product on y-down pixels
+        d, e = h.quad[1] - h.quad[0], h.quad[3] - h.quad[0]
+        assert d[0] * e[1] - d[1] * e[0] < 0
+
+
 def test_the_strongest_straight_lines_are_the_candidates():
     img = np.full((300, 400), 100, np.float32)
     cv2.rectangle(img, (60, 100), (340, 160), 200, -1)  # a long bright strip: two long edges
