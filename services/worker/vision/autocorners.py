@@ -41,6 +41,8 @@ WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of t
 OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
 RANSAC_ITER = 120
 SHOULDER_REACH = 0.35  # of the handle's overhang: the straight part of a shoulder beside the blade
+FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the previous face
+WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
 REFINE_PASSES = 3  # full-resolution refine_corners passes
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
@@ -182,16 +184,18 @@ def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     return (quad + 0.5) / f_from * f_to - 0.5
 
 
-def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng) -> dict:
+def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_from: dict | None = None) -> dict:
     """Move the outline from the silhouette to the face edges (full resolution, wall-aware).
 
-    Only lines beside which the camera sees a side wall move: their search reaches just over
-    the predicted wall (``refine``'s tracer keeps the face's edge, not the wall's far one); a
-    wider or repeated search would walk on inwards to edges inside the face.
+    Only lines beside which the camera sees a side wall move: their search, centred on the
+    silhouette ``corners``, reaches just over the predicted wall (``refine``'s tracer keeps the
+    face's edge, not the wall's far one), so it cannot walk on inwards to edges inside the face.
+    The camera (hence the wall) comes from ``camera_from`` (a better face outline) if given.
     """
     cur = {k: np.asarray(v, float) for k, v in corners.items()}
     size = (gray.shape[1], gray.shape[0])
     H = homography(rf.blade_frame(blank), rf.corners_array(cur))
+    Hc = H if camera_from is None else homography(rf.blade_frame(blank), rf.corners_array(camera_from))
     ppm = rf.px_per_mm(H, blank)
     fits, moved = {}, {}
     for name in ("lower", "upper", "tip", "shoulder"):
@@ -199,11 +203,14 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng) -> dict:
         fits[name], moved[name] = None, False
         if len(base) == 0:
             continue
-        wall = -rf.FACE_SIDE[name] * wall_offsets(H, size, blank.thickness, base, np.tile(nrm, (len(base), 1)))
+        wall = -rf.FACE_SIDE[name] * wall_offsets(Hc, size, blank.thickness, base, np.tile(nrm, (len(base), 1)))
         wall_px = float(np.max(wall)) * ppm  # > 0: the wall shows outside the face
         if wall_px < WALL_MIN_PX:
             continue
-        fits[name] = rf._trace_line(gray, H, blank, name, ppm, wall_px + 2.0, rng)[0]
+        # the camera of a silhouette outline is rough: reach at least over the widest wall a
+        # blade this thick shows at a hand-held tilt
+        reach = max(wall_px, WALL_REACH * blank.thickness * ppm) + 2.0
+        fits[name] = rf._trace_line(gray, H, blank, name, ppm, reach, rng)[0]
         moved[name] = True
     nxt = {}
     for c in CORNER_NAMES:
@@ -212,14 +219,9 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng) -> dict:
             nxt[c] = cur[c]
             continue
         lines = []
-        for n in names:
+        for n in names:  # a line that could not be traced again stays where the silhouette put it
             f = fits[n]
-            if moved[n] and f is not None and f.ok:
-                lines.append(f.abc)
-            elif not moved[n]:
-                lines.append(_line_through(cur, n))
-            else:
-                lines.append(None)
+            lines.append(f.abc if moved[n] and f is not None and f.ok else _line_through(cur, n))
         p = intersect(lines[0], lines[1]) if lines[0] is not None and lines[1] is not None else None
         nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * blank.width * ppm else cur[c]
     return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
@@ -260,7 +262,10 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     modes = dict.fromkeys(CORNER_NAMES, "coarse")
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
-        corners = _face_pass(gray, blank, corners, rng)
+        face = _face_pass(gray, blank, corners, rng)
+        for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
+            face = _face_pass(gray, blank, corners, rng, camera_from=face)
+        corners = face
         for _ in range(REFINE_PASSES):
             cr = rf.refine_corners(gray, blank, corners)
             moved = max(cr.moved_px.values())
