@@ -214,7 +214,7 @@ def test_dashboard_story(server, photo, browser):
     job = client.job(job_id)
     client.close()
     assert (status == "Review") == (job["status"] == "review"), (status, job["status"])
-    if status == "Review":  # at ~18 px/mm the photo cannot promise a 0.1 mm duplicate (today: always)
+    if status == "Review":  # the photo did not confirm every click: a person looks
         review_story(sub, base, job)
         sub.wait_for_function("['Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
                               timeout=240_000)

@@ -11,6 +11,7 @@ from datetime import datetime
 
 import pytest
 
+from services.worker.vision.confidence import LOW, REVIEW_TOL_PX
 from shared.schemas.job import ARTIFACTS
 from tests.e2e.conftest import artifact, check_artifact
 from tests.harness import wait_until
@@ -35,8 +36,8 @@ def test_a_photo_becomes_a_printed_key(farm, synthetic_key):
     job = alice.submit(photo, annotations)
     assert job["status"] == "submitted" and job["owner"].startswith("submitter")
 
-    # The worker reconstructs it; at 1600x1200 (~18 px/mm) the photo cannot promise a 0.1 mm
-    # duplicate, so the job waits in review until Bob confirms the suggestion; then it is sliced
+    # The worker reconstructs it, snapping her clicks to the photo; where the photo does not
+    # confirm them the job waits in review until Bob confirms the suggestion; then it is sliced
     # and waits for an operator's approval.
     held = alice.wait_status(job["id"], {"review", "ready"}, timeout_s=90)
     if held["status"] == "review":
@@ -149,10 +150,11 @@ def test_a_photo_with_only_the_blank_waits_for_a_person_then_prints(farm, synthe
     assert review["code"] and len(review["code"]) == 5  # KW1: five cuts
     if job["status"] == "review":  # today's automatic corners are rarely sure enough
         assert review["needs_review"]
-        assert review["confidence"] < 0.6 or review["predicted_max_deviation_mm"] > 0.1  # why
+        predicted_px = review["predicted_max_deviation_mm"] * job["metrics"]["px_per_mm"]
+        assert review["confidence"] < LOW or predicted_px > REVIEW_TOL_PX  # why
         suggestion = job["suggested_annotations"]
         assert suggestion["blank"] == "KW1" and set(suggestion["corners"]) == {"O", "P", "R", "Q"}
-        assert len(suggestion["curves"]["upper"]) > 20
+        assert len(suggestion["curves"]["upper"]) >= 10  # two bends a cut at least
         assert json.loads(artifact(carol, job["id"], "suggested.json")) == suggestion
         assert bob.approve_refused(job["id"]) == 409  # nothing to approve until she has decided
         assert carol.confirm(job["id"])["status"] == "slicing"
