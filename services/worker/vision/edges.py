@@ -132,6 +132,7 @@ def find_edges(
     noise: float | None = None,
     orient_min: float = 0.8,
     step_ratio: float = 6.0,
+    band: tuple[float, float] | None = None,
 ) -> EdgeHits:
     """Candidate edges on profiles ``base + t * normal``, ``|t| <= half_range`` (mm).
 
@@ -145,6 +146,11 @@ def find_edges(
     the profile's direction is an edge crossing the profile (a warding band meeting a flank, a
     scratch), not the one sought; it is dropped. ``step_ratio``: samples either side at which a
     candidate must look like a step (``STEP_MONOTONE``), not a ridge.
+    ``band`` (face, width mm): which way along the normal the face lies (+1/-1), and the widest
+    band beside the face edge to expect. A shadow or a narrow wall just outside the face makes a
+    band of other brightness there, and the face edge (its inner edge) then looks like a ridge
+    over ``step_ratio`` samples: such an inner edge, a step over a sample or two, with the band's
+    other edge (opposite sign) outside it within the width, is kept and that outer edge dropped.
     """
     n = len(base)
     t, prof, g, est = gradient_profiles(gray, H, base, normal, half_range, step, smooth)
@@ -172,7 +178,19 @@ def find_edges(
     p_lo, p_c, p_hi = prof[rows, lo_i], prof[rows, i], prof[rows, hi_i]
     mono = np.abs(p_hi - p_lo) / np.maximum(np.abs(p_hi - p_c) + np.abs(p_c - p_lo), 1e-9)
     if span:
-        valid &= mono >= STEP_MONOTONE
+        wide = mono >= STEP_MONOTONE
+        if band is not None:
+            face, width = band
+            lo2, hi2 = prof[rows, np.clip(i - 2, 0, m - 1)], prof[rows, np.clip(i + 2, 0, m - 1)]
+            narrow = valid & (np.abs(hi2 - lo2) >= STEP_MONOTONE * (np.abs(hi2 - p_c) + np.abs(p_c - lo2)))
+            sgn = np.sign(g[rows, i])
+            out = (off[:, None, :] - off[:, :, None]) * -face  # [r, a, b]: how far b lies outside a
+            pair = (narrow[:, :, None] & narrow[:, None, :] & (sgn[:, :, None] != sgn[:, None, :])
+                    & (out > 0) & (out <= width))
+            rescued = pair & ~wide[:, :, None]  # a fails the wide test only for the band beside it
+            valid &= (wide & ~rescued.any(axis=1)) | rescued.any(axis=2)
+        else:
+            valid &= wide
     # Clipped highlights (glare) carry no edge: the brightness stops at white, so the boundary of
     # a saturated blob is an edge of the glare, not of the key.
     sat_lo = prof[rows, np.clip(i - 2, 0, m - 1)]

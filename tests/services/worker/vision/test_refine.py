@@ -36,6 +36,24 @@ def test_subpixel_edge_on_a_blurred_step():
     np.testing.assert_allclose(38.0 + off, edge, atol=0.03)
 
 
+def test_face_edge_beside_a_shadow_band_is_kept():
+    """A 2 px dark band (a contact shadow, a narrow wall) between a face and a table about as
+    bright: over 3 px both its edges look like a ridge, so a plain search finds no edge at all.
+    Told which side the face is on, the search keeps the band's edge on the face's side (the
+    face edge) and drops the other (the band's far side)."""
+    xx = np.arange(80)[None, :].repeat(60, 0).astype(float)
+    lo_x, hi_x = 40.3, 42.3
+    dark = 1 / (1 + np.exp(-(xx - lo_x) / 0.6)) - 1 / (1 + np.exp(-(xx - hi_x) / 0.6))
+    img = (150 - 90 * dark).astype(np.float32)
+    base = np.column_stack([np.full(20, 41.0), np.linspace(10, 50, 20)])
+    nrm = np.tile([1.0, 0.0], (20, 1))
+    assert not np.isfinite(find_edges(img, np.eye(3), base, nrm, 6.0, 0.5).offset).any()
+    for face, edge in ((-1.0, lo_x), (+1.0, hi_x)):  # the face at -x: the band lies outside it at +x
+        hits = find_edges(img, np.eye(3), base, nrm, 6.0, 0.5, band=(face, 3.5))
+        found = 41.0 + hits.offset[np.isfinite(hits.offset)]
+        assert len(found) == 20 and np.all(np.abs(found - edge) < 0.4)  # the band's other edge, 2 px off, pulls a little
+
+
 def test_line_fit_ignores_clutter_points():
     rng = np.random.default_rng(1)
     t = np.linspace(0, 300, 150)
