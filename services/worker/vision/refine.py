@@ -65,7 +65,7 @@ SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flan
 FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
 MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
 CLEAR_SNR = 5.0  # ... and one whose edge is fainter than this on average
-BAND_MM = 0.08  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
+BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
