@@ -249,7 +249,8 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     mid, f_mid = bladefind.reduce(image, MID_SIDE)
     m = bladefind.BladeModel(blank)
     rng = np.random.default_rng(0)
-    fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small) for h in hyps), key=lambda h: -h.score)
+    ctx = bladefind.context(mid, blank)
+    fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small, ctx) for h in hyps), key=lambda h: -h.score)
     top = fine[0]
     tol = 0.05 * np.hypot(*(top.quad[1] - top.quad[0]))
     rival = max((h.score for h in fine[1:] if np.max(np.linalg.norm(h.quad - top.quad, axis=1)) > tol), default=0.0)
@@ -264,7 +265,11 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     if refine:
         face = _face_pass(gray, blank, corners, rng)
         for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            face = _face_pass(gray, blank, corners, rng, camera_from=face)
+            nxt = _face_pass(gray, blank, corners, rng, camera_from=face)
+            step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
+            face = nxt
+            if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
+                break
         corners = face
         for _ in range(REFINE_PASSES):
             cr = rf.refine_corners(gray, blank, corners)

@@ -120,6 +120,7 @@ class _Strip:
         self.A, self.B = A, B
         self.side = float(max(h, w))
         self.p0, self.u, self.n = p0, u, n
+        self.mirror = False  # read from the other end (``_flip``): column a is column A - a here
         M = np.array([[u[0], n[0], p0[0] + self.amin * u[0] - B * n[0]],
                       [u[1], n[1], p0[1] + self.amin * u[1] - B * n[1]]], np.float32)
         size = (A, 2 * B + 1)
@@ -136,22 +137,29 @@ class _Strip:
         ea = np.clip((aa - ab) / cap, 0, 1) * inside
         eb = cv2.dilate(eb, np.ones((3, 1), np.uint8))  # +-1 row
         ea = cv2.dilate(ea, np.ones((1, 3), np.uint8))  # +-1 column
-        self.eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
-        self.eb, self.ea = eb, ea
+        eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
         self.cb = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(eb, axis=1)], axis=1)  # along rows
-        self.cbw = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(self.eb_wide, axis=1)], axis=1)
+        self.cbw = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(eb_wide, axis=1)], axis=1)
         self.ca = np.concatenate([np.zeros((1, ea.shape[1])), np.cumsum(ea, axis=0)], axis=0)  # along columns
         self.col = cv2.integral(col.astype(np.float64))  # (2B+2, A+1, 3)
         self.colsq = cv2.integral(col.astype(np.float64) ** 2)
+
+    def line(self) -> np.ndarray:
+        """(A + 1,) cumulative edge support along the line itself (row 0)."""
+        c = self.cb[self.B]
+        return c[-1] - c[::-1] if self.mirror else c
 
     def row_mean(self, cum: np.ndarray, b: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> np.ndarray:
         b = np.clip(np.rint(b).astype(np.intp) + self.B, 0, 2 * self.B)
         a0 = np.clip(np.rint(a0).astype(np.intp), 0, self.A)
         a1 = np.clip(np.rint(a1).astype(np.intp), 0, self.A)
-        return (cum[b, a1] - cum[b, a0]) / np.maximum(a1 - a0, 1)
+        i0, i1 = (self.A - a1, self.A - a0) if self.mirror else (a0, a1)
+        return (cum[b, i1] - cum[b, i0]) / np.maximum(a1 - a0, 1)
 
     def col_mean(self, a: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
         a = np.clip(np.rint(a).astype(np.intp), 0, self.A - 1)
+        if self.mirror:
+            a = self.A - 1 - a
         b0 = np.clip(np.rint(b0).astype(np.intp) + self.B, 0, 2 * self.B + 1)
         b1 = np.clip(np.rint(b1).astype(np.intp) + self.B, 0, 2 * self.B + 1)
         return (self.ca[b1, a] - self.ca[b0, a]) / np.maximum(b1 - b0, 1)
@@ -167,33 +175,21 @@ class _Strip:
         b1 = np.clip(np.rint(b1).astype(np.intp) + self.B, 0, 2 * self.B + 1)
         a1 = np.maximum(a1, a0 + 1)
         b1 = np.maximum(b1, b0 + 1)
-        s = c[b1, a1] - c[b0, a1] - c[b1, a0] + c[b0, a0]
+        i0, i1 = (self.A - a1, self.A - a0) if self.mirror else (a0, a1)
+        s = c[b1, i1] - c[b0, i1] - c[b1, i0] + c[b0, i0]
         return s / ((a1 - a0) * (b1 - b0))[:, None]
-
-    def box_stats(self, a0, a1, b0, b1) -> tuple[np.ndarray, np.ndarray]:
-        """Mean colour (m, 3) and colour variance (m,) of boxes."""
-        mu = self.box_colour(a0, a1, b0, b1)
-        sq = self._box(self.colsq, a0, a1, b0, b1)
-        return mu, np.maximum(sq.sum(axis=1) - (mu ** 2).sum(axis=1), 0.0)
 
     def to_image(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self.p0 + (self.amin + np.asarray(a, float))[..., None] * self.u + np.asarray(b, float)[..., None] * self.n
 
 
 def _flip(s: _Strip) -> _Strip:
-    """The same strip read from its other end (the tip on the other side)."""
+    """The same strip read from its other end (the tip on the other side): a view, no copy."""
     f = object.__new__(_Strip)
-    f.A, f.B, f.side = s.A, s.B, s.side
-    f.p0, f.u, f.n = s.p0, -s.u, s.n
+    f.__dict__.update(s.__dict__)
+    f.u = -s.u
     f.amin = -(s.amin + s.A - 1)
-    f.eb, f.ea, f.eb_wide = s.eb[:, ::-1], s.ea[:, ::-1], s.eb_wide[:, ::-1]
-    f.cb = s.cb[:, -1:] - s.cb[:, ::-1]
-    f.cbw = s.cbw[:, -1:] - s.cbw[:, ::-1]
-    f.ca = s.ca[:, ::-1]
-    c = s.col  # integral over [0, a): reversed = total - integral over [0, A - a)
-    f.col = c[:, -1:, :] - c[:, ::-1, :]
-    c = s.colsq
-    f.colsq = c[:, -1:, :] - c[:, ::-1, :]
+    f.mirror = not s.mirror
     return f
 
 
@@ -227,7 +223,7 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
                 ratios: np.ndarray = RATIO_BAND) -> list[tuple[float, float, float, float, dict]]:
     """Best (score, a0, a1, w, parts) boxes of one strip, tip towards +a (within ``tips``)."""
     A = s.A
-    line = s.cb[s.B]  # cumulative support on the line itself
+    line = s.line()  # cumulative support on the line itself
     lo_t, hi_t = tips if tips is not None else (2, A - 1)
     a1 = np.arange(max(lo_t, 2), min(hi_t, A - 1), step, dtype=float)
     ln = np.arange(lmin, min(lmax, A), step, dtype=float)
@@ -272,22 +268,28 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     # regions: the blade's lower band, the table below it, the table beyond the tip, the handle
     # on both sides past the shoulder and the table beside the blade there, the handle's plate
     lo, hi = A0 + 0.08 * LN, A1 - 0.08 * LN
-    inner, v_in = s.box_stats(lo, hi, 0.08 * W, 0.25 * W)
-    below, _ = s.box_stats(lo, hi, -0.25 * W, -0.08 * W)
-    near_tip, _ = s.box_stats(A1 - 0.4 * W, A1 - 0.08 * W, 0.1 * W, 0.4 * W)
-    beyond, _ = s.box_stats(A1 + 0.08 * W, A1 + 0.4 * W, 0.1 * W, 0.5 * W)
-    h_lo, _ = s.box_stats(A0 - 0.8 * ov, A0 - 0.2 * ov, -0.5 * ov, -0.12 * ov)
-    h_hi, _ = s.box_stats(A0 - 0.8 * ov, A0 - 0.2 * ov, W + 0.12 * ov, W + 0.5 * ov)
-    s_lo, _ = s.box_stats(A0 + 0.2 * ov, A0 + 0.8 * ov, -0.5 * ov, -0.12 * ov)
-    s_hi, _ = s.box_stats(A0 + 0.2 * ov, A0 + 0.8 * ov, W + 0.12 * ov, W + 0.5 * ov)
     hl = m.handle_len * W
     hw = m.handle_wid * W
-    core, v_core = s.box_stats(A0 - 0.65 * hl, A0 - 0.1 * hl, 0.5 * W - 0.3 * hw, 0.5 * W + 0.3 * hw)
+    sa, sb = A0 + max(u0, 0.05) * LN, A0 + max(u1, 0.15) * LN
+    boxes = [(lo, hi, 0.08 * W, 0.25 * W),  # inner (its variance too)
+             (A0 - 0.65 * hl, A0 - 0.1 * hl, 0.5 * W - 0.3 * hw, 0.5 * W + 0.3 * hw),  # core (variance too)
+             (lo, hi, -0.25 * W, -0.08 * W),  # below
+             (A1 - 0.4 * W, A1 - 0.08 * W, 0.1 * W, 0.4 * W),  # near the tip
+             (A1 + 0.08 * W, A1 + 0.4 * W, 0.1 * W, 0.5 * W),  # beyond it
+             (A0 - 0.8 * ov, A0 - 0.2 * ov, -0.5 * ov, -0.12 * ov),  # handle, lower side
+             (A0 - 0.8 * ov, A0 - 0.2 * ov, W + 0.12 * ov, W + 0.5 * ov),  # handle, upper side
+             (A0 + 0.2 * ov, A0 + 0.8 * ov, -0.5 * ov, -0.12 * ov),  # table beside the blade, lower
+             (A0 + 0.2 * ov, A0 + 0.8 * ov, W + 0.12 * ov, W + 0.5 * ov),  # ... upper
+             (sa, sb, 0.75 * W, 0.94 * W),  # under the uncut upper edge
+             (sa, sb, 1.06 * W, 1.25 * W)]  # above it
+    # one batched lookup for every box (the per-call overhead dominated the search)
+    mus = s.box_colour(*(np.concatenate(v) for v in zip(*boxes, strict=True))).reshape(len(boxes), -1, 3)
+    sq = s._box(s.colsq, *(np.concatenate(v) for v in zip(*boxes[:2], strict=True))).reshape(2, -1, 3)
+    var = np.maximum(sq.sum(axis=2) - (mus[:2] ** 2).sum(axis=2), 0.0)
+    inner, core, below, near_tip, beyond, h_lo, h_hi, s_lo, s_hi, under_top, above_top = mus
+    v_in, v_core = var
     handle_reg = np.exp(-np.sqrt(v_core) / CONTRAST_GREY) * np.minimum(_differ(core, below), _differ(core, beyond))
     # above the upper edge where it is uncut lies the table, not more blade
-    sa, sb = A0 + max(u0, 0.05) * LN, A0 + max(u1, 0.15) * LN
-    under_top, _ = s.box_stats(sa, sb, 0.75 * W, 0.94 * W)
-    above_top, _ = s.box_stats(sa, sb, 1.06 * W, 1.25 * W)
     c_above = _differ(under_top, above_top)
     c_below = _differ(inner, below)
     c_tip = _differ(near_tip, beyond)
@@ -322,7 +324,7 @@ def _hypothesis(strip: _Strip, sc: float, a0: float, a1: float, w: float, parts:
                            strip.n.copy(), w)
 
 
-def _context(small: np.ndarray, blank: BlankSpec) -> tuple[np.ndarray, float, BladeModel]:
+def context(small: np.ndarray, blank: BlankSpec) -> tuple[np.ndarray, float, BladeModel]:
     """(smoothed grey, edge cap, model): an edge as strong as the photo's 95th percentile counts fully."""
     gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
     gray = cv2.GaussianBlur(gray, (0, 0), 0.8)
@@ -331,14 +333,15 @@ def _context(small: np.ndarray, blank: BlankSpec) -> tuple[np.ndarray, float, Bl
     return gray, cap, BladeModel(blank)
 
 
-def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: float) -> BladeHypothesis:
+def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: float,
+            ctx: tuple | None = None) -> BladeHypothesis:
     """The best outline near ``h`` (found in a photo ``scale`` times smaller) in ``small``.
 
     The strip is rebuilt along the hypothesis' own edge at this resolution and the box searched
     in a window around it, one pixel at a time, so the tip, the shoulder and the width move to
-    where this resolution puts them.
+    where this resolution puts them. ``ctx``: ``context(small, blank)``, computed once for many.
     """
-    gray, cap, m = _context(small, blank)
+    gray, cap, m = ctx if ctx is not None else context(small, blank)
     s0 = (h.shoulder + 0.5) * scale - 0.5
     t0 = (h.tip + 0.5) * scale - 0.5
     ln = float(np.hypot(*(t0 - s0)))
@@ -361,7 +364,7 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
 
 def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypothesis]:
     """The best blade outlines in a reduced BGR photo, best first (distinct outlines only)."""
-    gray, cap, m = _context(small, blank)
+    gray, cap, m = context(small, blank)
     side = max(gray.shape)
     lmin, lmax = BLADE_SPAN[0] * side, BLADE_SPAN[1] * side
     wmax = lmax / (m.ratio * RATIO_BAND[0])
