@@ -121,6 +121,7 @@ class _Strip:
         self.side = float(max(h, w))
         self.p0, self.u, self.n = p0, u, n
         self.mirror = False  # read from the other end (``_flip``): column a is column A - a here
+        self.across = False  # read across the other way (``_other_side``): row b is row -b here
         M = np.array([[u[0], n[0], p0[0] + self.amin * u[0] - B * n[0]],
                       [u[1], n[1], p0[1] + self.amin * u[1] - B * n[1]]], np.float32)
         size = (A, 2 * B + 1)
@@ -151,6 +152,8 @@ class _Strip:
 
     def row_mean(self, cum: np.ndarray, b: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> np.ndarray:
         b = np.clip(np.rint(b).astype(np.intp) + self.B, 0, 2 * self.B)
+        if self.across:
+            b = 2 * self.B - b
         a0 = np.clip(np.rint(a0).astype(np.intp), 0, self.A)
         a1 = np.clip(np.rint(a1).astype(np.intp), 0, self.A)
         i0, i1 = (self.A - a1, self.A - a0) if self.mirror else (a0, a1)
@@ -162,7 +165,8 @@ class _Strip:
             a = self.A - 1 - a
         b0 = np.clip(np.rint(b0).astype(np.intp) + self.B, 0, 2 * self.B + 1)
         b1 = np.clip(np.rint(b1).astype(np.intp) + self.B, 0, 2 * self.B + 1)
-        return (self.ca[b1, a] - self.ca[b0, a]) / np.maximum(b1 - b0, 1)
+        j0, j1 = (2 * self.B + 1 - b1, 2 * self.B + 1 - b0) if self.across else (b0, b1)
+        return (self.ca[j1, a] - self.ca[j0, a]) / np.maximum(b1 - b0, 1)
 
     def box_colour(self, a0, a1, b0, b1) -> np.ndarray:
         """(m, 3) mean colour of boxes [a0, a1) x [b0, b1) (strip px; b relative to the line)."""
@@ -176,7 +180,8 @@ class _Strip:
         a1 = np.maximum(a1, a0 + 1)
         b1 = np.maximum(b1, b0 + 1)
         i0, i1 = (self.A - a1, self.A - a0) if self.mirror else (a0, a1)
-        s = c[b1, i1] - c[b0, i1] - c[b1, i0] + c[b0, i0]
+        j0, j1 = (2 * self.B + 1 - b1, 2 * self.B + 1 - b0) if self.across else (b0, b1)
+        s = c[j1, i1] - c[j0, i1] - c[j1, i0] + c[j0, i0]
         return s / ((a1 - a0) * (b1 - b0))[:, None]
 
     def to_image(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -190,6 +195,19 @@ def _flip(s: _Strip) -> _Strip:
     f.u = -s.u
     f.amin = -(s.amin + s.A - 1)
     f.mirror = not s.mirror
+    return f
+
+
+def _other_side(s: _Strip) -> _Strip:
+    """The same strip with the blade on the line's other side (``n`` reversed): a view, no copy.
+
+    The resampled pixels are the same points (row b there is row -b here), and every edge
+    term is symmetric across the strip, so nothing needs computing again.
+    """
+    f = object.__new__(_Strip)
+    f.__dict__.update(s.__dict__)
+    f.n = -s.n
+    f.across = not s.across
     return f
 
 
@@ -371,10 +389,9 @@ def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypot
     B = int(min(wmax * (1 + m.over) + 4, side))
     found = []
     for p0, u in candidate_lines(gray):
-        for sgn in (1.0, -1.0):
-            n = sgn * np.array([-u[1], u[0]])
-            st = _Strip(small, gray, p0, u, n, B, cap)
-            for strip in (st, _flip(st)):
+        st = _Strip(small, gray, p0, u, np.array([-u[1], u[0]]), B, cap)
+        for side in (st, _other_side(st)):
+            for strip in (side, _flip(side)):
                 for sc, a0, a1, w, parts in score_strip(strip, m, lmin, lmax, keep=3):
                     found.append(_hypothesis(strip, sc, a0, a1, w, parts))
     found.sort(key=lambda h: -h.score)
