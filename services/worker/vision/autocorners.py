@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from services.worker.vision import bladefind
@@ -43,7 +44,9 @@ RANSAC_ITER = 120
 SHOULDER_REACH = 0.35  # of the handle's overhang: the straight part of a shoulder beside the blade
 FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the previous face
 WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
+WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
+FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 3  # full-resolution refine_corners passes
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
@@ -184,6 +187,20 @@ def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     return (quad + 0.5) / f_from * f_to - 0.5
 
 
+def _reduce_gray(gray: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    """(grey photo reduced to at most ``side`` px, factor reduced/original)."""
+    h, w = gray.shape
+    f = min(1.0, side / max(h, w))
+    if f >= 1.0:
+        return gray, 1.0
+    return cv2.resize(gray, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA), f
+
+
+def _scale_corners(corners: dict, f_from: float, f_to: float) -> dict:
+    q = _to_scale(np.array([corners[n] for n in CORNER_NAMES], float), f_from, f_to)
+    return {n: (float(q[i, 0]), float(q[i, 1])) for i, n in enumerate(CORNER_NAMES)}
+
+
 def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_from: dict | None = None) -> dict:
     """Move the outline from the silhouette to the face edges (full resolution, wall-aware).
 
@@ -209,7 +226,9 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
             continue
         # the camera of a silhouette outline is rough: reach at least over the widest wall a
         # blade this thick shows at a hand-held tilt
-        reach = max(wall_px, WALL_REACH * blank.thickness * ppm) + 2.0
+        # and never over a wall wider than the blade is thick (a camera tilted past 45 deg: the
+        # outline's camera is wrong, and the tip's faint-line search grows with the reach squared)
+        reach = min(max(wall_px, WALL_REACH * blank.thickness * ppm), WALL_MAX * blank.thickness * ppm) + 2.0
         fits[name] = rf._trace_line(gray, H, blank, name, ppm, reach, rng)[0]
         moved[name] = True
     nxt = {}
@@ -255,22 +274,27 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     tol = 0.05 * np.hypot(*(top.quad[1] - top.quad[0]))
     rival = max((h.score for h in fine[1:] if np.max(np.linalg.norm(h.quad - top.quad, axis=1)) > tol), default=0.0)
     margin = (top.score - rival) / max(abs(top.score), 1e-9)
-    quad_full = _to_scale(top.quad, f_mid, 1.0)
-    wpx = float(np.hypot(*(quad_full[3] - quad_full[0])))
-    quad_full, _, _ = _verify(gray, quad_full, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    # the silhouette and the face pass on at most FINE_SIDE px: a line fit there is already
+    # sub-pixel, and the last stage (refine_corners) polishes on the full photo
+    fine_gray, f_fine = _reduce_gray(gray, FINE_SIDE)
+    quad_fine = _to_scale(top.quad, f_mid, f_fine)
+    wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
+    quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    quad_full = _to_scale(quad_fine, f_fine, 1.0)
     coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
     corners = dict(coarse)
     modes = dict.fromkeys(CORNER_NAMES, "coarse")
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
-        face = _face_pass(gray, blank, corners, rng)
+        sil = _scale_corners(coarse, 1.0, f_fine)
+        face = _face_pass(fine_gray, blank, sil, rng)
         for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            nxt = _face_pass(gray, blank, corners, rng, camera_from=face)
+            nxt = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
             step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
-        corners = face
+        corners = _scale_corners(face, f_fine, 1.0)
         for _ in range(REFINE_PASSES):
             cr = rf.refine_corners(gray, blank, corners)
             moved = max(cr.moved_px.values())
