@@ -294,8 +294,16 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
+        full_passes = REFINE_PASSES
+        if f_fine < 1.0:  # converge on the reduced photo, then one pass on the full one
+            for _ in range(REFINE_PASSES - 1):
+                cr = rf.refine_corners(fine_gray, blank, face)
+                face = cr.corners
+                if max(cr.moved_px.values()) < 0.05 * f_fine:
+                    break
+            full_passes = 1
         corners = _scale_corners(face, f_fine, 1.0)
-        for _ in range(REFINE_PASSES):
+        for _ in range(full_passes):
             cr = rf.refine_corners(gray, blank, corners)
             moved = max(cr.moved_px.values())
             corners, modes, sigma = cr.corners, cr.mode, cr.sigma_px
