@@ -97,3 +97,26 @@ def test_auto_all_serves_a_track_blank_too():
     assert set(rep["auto"]) == {"lower", "upper"} and better.curves.lower and better.curves.upper
     assert isinstance(rep["needs_review"], bool)
     json.dumps(rep)
+
+
+def test_a_strip_read_from_its_other_end_or_side_is_the_strip_built_that_way():
+    # the search reuses one resampled strip for both tip directions and both sides of its line
+    rng = np.random.default_rng(3)
+    small = cv2.GaussianBlur(rng.uniform(0, 255, (120, 160, 3)).astype(np.float32), (0, 0), 2.0)
+    gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+    p0, u = np.array([80.0, 60.0]), np.array([1.0, 0.0])
+    n = np.array([0.0, 1.0])
+    st = bladefind._Strip(small, gray, p0, u, n, 20, 8.0)
+    end = bladefind._flip(st)  # the same columns, counted from the other end
+    views = {"end": (end, bladefind._Strip(small, gray, p0, -u, n, 20, 8.0, extent=(end.amin, end.amin + st.A))),
+             "side": (bladefind._other_side(st), bladefind._Strip(small, gray, p0, u, -n, 20, 8.0))}
+    a0, a1 = np.array([10.0, 40.0, 3.0]), np.array([50.0, 90.0, 150.0])
+    b0, b1 = np.array([-12.0, 0.0, 4.0]), np.array([-2.0, 9.0, 18.0])
+    for name, (view, built) in views.items():
+        assert view.A == built.A, name
+        np.testing.assert_allclose(view.box_colour(a0, a1, b0, b1), built.box_colour(a0, a1, b0, b1), atol=0.05, err_msg=name)
+        np.testing.assert_allclose(view.col_mean(a0, b0, b1), built.col_mean(a0, b0, b1), atol=0.02, err_msg=name)
+        np.testing.assert_allclose(view.row_mean(view.cbw, b0, a0, a1), built.row_mean(built.cbw, b0, a0, a1), atol=0.02,
+                                   err_msg=name)
+        np.testing.assert_allclose(view.line(), built.line(), atol=0.05, err_msg=name)
+        np.testing.assert_allclose(view.to_image(a0, b0), built.to_image(a0, b0), atol=1e-6, err_msg=name)
