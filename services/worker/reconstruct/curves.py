@@ -107,10 +107,17 @@ def refine(xs: np.ndarray, ys: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 
 def map_points(t: np.ndarray, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Photo points (m, 2) px → blade frame (m, 2) mm, and a mask of those beyond the horizon."""
+    """Photo points (m, 2) px → blade frame (m, 2) mm, and a mask of those beyond the horizon.
+
+    Beyond the horizon means on the other side of it than the blade: the sign of w is compared
+    with its sign at the blade's own pre-image (with h33 = 1 it is positive at the photo's origin,
+    and a steep view can put the horizon between the origin and the key).
+    """
     mm = apply_homography(t, points_px)
     w = homogeneous_w(t, points_px)
-    return mm, ~np.isfinite(mm).all(axis=1) | (w <= 0)
+    origin = np.linalg.solve(t, np.array([0.0, 0.0, 1.0]))  # the blade's corner O, in the photo
+    side = np.sign(homogeneous_w(t, origin[:2] / origin[2])[0]) or 1.0
+    return mm, ~np.isfinite(mm).all(axis=1) | (w * side <= 0)
 
 
 def check_inside(name: str, px: np.ndarray, mm: np.ndarray, beyond: np.ndarray,

@@ -72,11 +72,16 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
             found[name] = (edge_mm, {"method": "code", **meta})
     else:
         found = trace_curves(gray, blank, cr.corners)
+    # a found curve lies on the blade (a trace's ends carried along its slope may leave it)
+    found = {n: (_on_blade(mm, blank), meta) for n, (mm, meta) in found.items()}
     models = {n: mm for n, (mm, meta) in found.items()}
     for name, (edge_mm, meta) in found.items():
         curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
         info[name] = meta
-    return Annotations(blank=annotations.blank, corners=annotations.corners, curves=curves), info, models
+    # the curves were found in the refined corners' frame: they go with those corners (with the
+    # clicked or proposed ones, a corner the refinement moved far would put them off the blade)
+    corners = {n: cr.corners[n] for n in CORNER_NAMES}
+    return Annotations(blank=annotations.blank, corners=corners, curves=curves), info, models
 
 
 def _prefer_code(snapped_px: np.ndarray, model_mm: np.ndarray, blank: BlankSpec, corners: dict) -> tuple[list, float]:
@@ -140,6 +145,38 @@ def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: Bl
 
 
 TRACE_AGREE_PX = 4.5  # a traced curve and its snap farther apart than this: one is off by > 2 px
+
+
+def _on_blade(edge_mm: np.ndarray, blank: BlankSpec) -> np.ndarray:
+    """Blade-frame points (n, 2) mm within the blade: x in 0..length, y clamped to 0..width."""
+    p = np.asarray(edge_mm, float)
+    p = p[(p[:, 0] >= 0.0) & (p[:, 0] <= blank.length)]
+    return np.column_stack([p[:, 0], np.clip(p[:, 1], 0.0, blank.width)])
+
+
+def _keep_inside_blade(points_px: np.ndarray, blank: BlankSpec, corners: dict) -> tuple[list, float]:
+    """A refined curve kept on the blade: y clamped to 0..width, points beyond the ends dropped.
+
+    A curve lies on the blade by definition; a snap that pulled part of it off (onto a wall or
+    the table beyond the edge, or through corners proposed wrongly) must not turn a job into a
+    user error for a point the person never placed. Returns the points and how far (mm) the
+    worst was moved back: beyond the pipeline's own tolerance a person should look.
+    """
+    from services.worker.reconstruct.curves import OUTSIDE_TOLERANCE_MM
+    from services.worker.vision.refine import blade_frame, corners_array
+
+    H = homography(blade_frame(blank), corners_array(corners))
+    mm = apply_h(np.linalg.inv(H), points_px)
+    keep = np.isfinite(mm).all(axis=1) & (mm[:, 0] >= -OUTSIDE_TOLERANCE_MM) & (mm[:, 0] <= blank.length + OUTSIDE_TOLERANCE_MM)
+    if keep.sum() < 2:
+        return [tuple(map(float, p)) for p in points_px], 0.0
+    mm = mm[keep]
+    y = np.clip(mm[:, 1], 0.0, blank.width)
+    moved = float(np.max(np.abs(y - mm[:, 1]), initial=0.0))
+    if moved == 0.0 and keep.all():
+        return [tuple(map(float, p)) for p in points_px], 0.0
+    back = apply_h(H, np.column_stack([mm[:, 0], y]))
+    return [tuple(map(float, p)) for p in back], round(moved, 4)
 
 
 def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
@@ -276,6 +313,11 @@ def improve_annotations(
             a["photo_overrides_code_mm"] = over
             if over > 0:  # the key is not its code's exact shape somewhere: a person should look
                 a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
+        for name in blank.cut.curves:
+            new_curves[name], moved = _keep_inside_blade(np.asarray(new_curves[name]), blank, cr.corners)
+            curve_info[name]["moved_onto_blade_mm"] = moved
+            if moved > 0.5:  # the snap left the blade: a person should look
+                curve_info[name]["confidence"] = round(min(curve_info[name]["confidence"], conf.LOW / 2), 3)
         current = Annotations(
             blank=annotations.blank,
             corners={n: cr.corners[n] for n in CORNER_NAMES},

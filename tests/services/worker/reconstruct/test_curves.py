@@ -137,3 +137,17 @@ def test_a_point_beyond_the_horizon_is_outside():
     pts = np.vstack([_px([[0, 6], [30, 6]]), far])
     with pytest.raises(PointOutsideBlade, match=r"curves.upper\[2\]"):
         extract_curves(t, {"upper": pts}, Blank("edge"))
+
+
+def test_a_steep_view_whose_horizon_passes_between_the_photo_origin_and_the_key_keeps_its_clicks():
+    # O, P, R, Q of a strongly foreshortened blade: with h33 = 1, w is positive at the photo's
+    # origin and negative on the whole blade, which is still on the near side of the horizon
+    quad = np.array([[2174.47, 1212.52], [1004.04, 447.24], [957.08, 601.40], [2014.79, 1540.39]])
+    t = fit_homography(quad, blade_rectangle(32.0, 9.0))
+    assert t[2, 2] == pytest.approx(1.0) and (quad @ t[2, :2] + 1.0 < 0).all()
+    clicks = apply_homography(np.linalg.inv(t), np.array([[0.0, 6.0], [16.0, 5.0], [32.0, 6.0]]))
+    c = extract_curves(t, {"upper": clicks}, Blank("edge", length=32.0, width=9.0))
+    assert c.upper[0] == pytest.approx(6.0) and c.upper[-1] == pytest.approx(6.0)
+    behind = np.array([[0.0, 0.0]])  # the photo's origin is on the horizon's other side
+    with pytest.raises(PointOutsideBlade, match="beyond the photo's horizon"):
+        extract_curves(t, {"upper": np.vstack([clicks, behind])}, Blank("edge", length=32.0, width=9.0))

@@ -160,3 +160,25 @@ def test_a_snap_far_from_its_trace_is_measured_in_photo_pixels():
     assert _trace_disagreement(px, traced, blank, corners) < 0.01  # the same edge
     px[120:126, 1] += 6.0  # the snap jumped 6 px away over a short stretch
     assert _trace_disagreement(px, traced, blank, corners) > TRACE_AGREE_PX
+
+
+def test_a_curve_is_kept_on_the_blade_and_a_big_move_back_lowers_its_confidence():
+    from services.worker.vision.annotate import _keep_inside_blade, _on_blade
+    from services.worker.vision.edges import apply_h, homography
+    from services.worker.vision.refine import blade_frame, corners_array
+
+    blank = BlankSpec.model_validate(next(b for b in json.loads((REPO / "shared/seed/blanks.json").read_text())
+                                          if b["name"] == "DBL-A"))
+    # found in mm: a trace's end carried past the tip and over the top edge
+    found = np.array([[-0.4, 7.0], [0.0, 7.1], [15.0, 7.5], [blank.length, blank.width + 0.6], [blank.length + 0.3, 9.0]])
+    on = _on_blade(found, blank)
+    assert (on[:, 0] >= 0).all() and (on[:, 0] <= blank.length).all() and (on[:, 1] <= blank.width).all()
+    assert len(on) == 3 and on[-1, 1] == blank.width
+    corners = {"O": (400.0, 900.0), "P": (1500.0, 880.0), "R": (1505.0, 600.0), "Q": (395.0, 610.0)}
+    H = homography(blade_frame(blank), corners_array(corners))
+    snapped = apply_h(H, np.array([[0.0, 7.0], [15.0, blank.width + 0.8], [blank.length, 7.0]]))
+    kept, moved = _keep_inside_blade(snapped, blank, corners)
+    back = apply_h(np.linalg.inv(H), np.asarray(kept))
+    assert back[:, 1].max() <= blank.width + 1e-6 and moved == pytest.approx(0.8, abs=1e-3)
+    inside = apply_h(H, np.array([[0.0, 7.0], [blank.length, 7.0]]))
+    assert _keep_inside_blade(inside, blank, corners) == ([tuple(map(float, p)) for p in inside], 0.0)
