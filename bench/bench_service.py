@@ -193,12 +193,15 @@ def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict
             children.start(f"worker{w}", ["worker", "--concurrency", "1"])
 
         def through() -> bool:
-            """All jobs ready or failed; one held in review is confirmed at once, as its owner would."""
-            statuses = {j: api.job(j)["status"] for j in ids}
+            """All jobs ready or failed; one held in review is confirmed at once, as its owner would.
+
+            One list request a poll (not one per job): the poller shares the workers' two cores."""
+            listed = api.http.get("/api/jobs", params={"limit": 500}).json()["items"]
+            statuses = {j["id"]: j["status"] for j in listed if j["id"] in set(ids)}
             for j, status in statuses.items():
                 if status == "review":
                     api.confirm(j)
-            return all(st in ("ready", "failed") for st in statuses.values())
+            return len(statuses) == len(ids) and all(st in ("ready", "failed") for st in statuses.values())
 
         wait_until(through, 900, f"{PIPELINE_JOBS} jobs through {workers} worker(s)", interval_s=0.5)
         jobs = [api.job(j) for j in ids]

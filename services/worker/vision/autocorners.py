@@ -216,7 +216,7 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
     ppm = rf.px_per_mm(H, blank)
     fits, moved = {}, {}
     for name in ("lower", "upper", "tip", "shoulder"):
-        base, nrm, _ = rf._line_profiles(blank, name, 1.0)
+        base, nrm, _ = rf.line_profiles(blank, name, 1.0)
         fits[name], moved[name] = None, False
         if len(base) == 0:
             continue
@@ -229,7 +229,7 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         # and never over a wall wider than the blade is thick (a camera tilted past 45 deg: the
         # outline's camera is wrong, and the tip's faint-line search grows with the reach squared)
         reach = min(max(wall_px, WALL_REACH * blank.thickness * ppm), WALL_MAX * blank.thickness * ppm) + 2.0
-        fits[name] = rf._trace_line(gray, H, blank, name, ppm, reach, rng)[0]
+        fits[name] = rf.trace_line(gray, H, blank, name, ppm, reach, rng)[0]
         moved[name] = True
     nxt = {}
     for c in CORNER_NAMES:

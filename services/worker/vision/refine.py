@@ -120,7 +120,7 @@ class CornerRefinement:
 FACE_SIDE = {"lower": +1.0, "upper": -1.0, "tip": -1.0, "shoulder": -1.0}
 
 
-def _line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tuple[np.ndarray, np.ndarray, float]:
+def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tuple[np.ndarray, np.ndarray, float]:
     """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge.
 
     ``tip_face``: the (y0, y1) mm bands where the face reaches the tip (from the clicked
@@ -147,10 +147,10 @@ def _line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tup
     return np.column_stack([np.zeros_like(ys), ys]), np.array([1.0, 0.0]), 2 * (reach - 0.3)
 
 
-def _trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None) -> tuple[LineFit | None, float | None]:
+def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None) -> tuple[LineFit | None, float | None]:
     """Fit one boundary line; also returns the gradient noise measured (for the next pass)."""
     ds = 2.0 / ppm  # a profile every 2 px
-    base, nrm, expected = _line_profiles(blank, name, ds, tip_face)
+    base, nrm, expected = line_profiles(blank, name, ds, tip_face)
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
@@ -269,7 +269,7 @@ def refine_corners(
         ppm = px_per_mm(H, blank)
         for name in noise:
             face = _tip_face(blank, H, curves) if name == "tip" else None
-            fits[name], noise[name] = _trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face)
+            fits[name], noise[name] = trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face)
         nxt = {}
         for c in CORNER_NAMES:
             lines = [fits[n] for n in LINE_OF[c]]
