@@ -45,8 +45,8 @@ def _aware(dt: datetime | None) -> datetime | None:
 
 
 def job_public(job: Job, *, suggestion: bool = False) -> JobPublic:
-    """The job as the API shows it. ``suggestion``: include the suggested annotations (thousands
-    of refined points: only the single-job answers carry them, not lists or events)."""
+    """The job as the API shows it. ``suggestion``: include the suggested annotations (only the
+    single-job answers carry them, so lists and events stay small)."""
     return JobPublic(
         id=job.id,
         status=JobStatus(job.status),

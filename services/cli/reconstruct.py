@@ -64,17 +64,20 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if args.outdir.exists() and not args.outdir.is_dir():
         raise UserError(f"output directory {str(args.outdir)!r} exists and is not a directory")
     options = ReconstructOptions(px_per_mm=args.px_per_mm, max_megapixels=settings.max_megapixels)
-    vision = None
+    vision = image = None
+    photo = args.photo
     if not args.no_refine or args.snap_to_code or args.auto:  # issue 7: services/worker/vision/
-        from services.worker.vision.annotate import improve_for_photo
+        from services.worker.reconstruct.photo import load_photo, read_photo_bytes
+        from services.worker.vision.annotate import improve_annotations
 
-        annotations, vision = improve_for_photo(
-            args.photo, annotations, blank, refine=not args.no_refine,
+        photo = read_photo_bytes(args.photo)
+        image = load_photo(photo, settings.max_megapixels)  # decoded once, for both steps
+        annotations, vision = improve_annotations(
+            image, annotations, blank, refine=not args.no_refine,
             snap_to_code=args.snap_to_code, auto_curves=args.auto in ("curves", "all"),
-            auto_corners=args.auto == "all",
-            max_megapixels=settings.max_megapixels)
+            auto_corners=args.auto == "all")
     try:
-        report = reconstruct_to_dir(args.photo, annotations, blank, args.outdir, options,
+        report = reconstruct_to_dir(photo, annotations, blank, args.outdir, options, image=image,
                                     report_extra=None if vision is None else {"vision": vision})
     except OSError as e:  # the photo's own read errors are UserErrors already: this is OUTDIR
         raise UserError(f"cannot write to {str(args.outdir)!r}: {e.strerror or e}") from None

@@ -203,9 +203,9 @@ def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
     ``UserError`` (e.g. degenerate corners, a blank the automatic modes cannot serve) fails the
     job with its message; anything else propagates for the task to retry or report.
     """
-    from services.worker.reconstruct.photo import read_photo_bytes
+    from services.worker.reconstruct.photo import load_photo, read_photo_bytes
     from services.worker.reconstruct.pipeline import ReconstructOptions, reconstruct_to_dir
-    from services.worker.vision.annotate import auto_modes, improve_for_photo
+    from services.worker.vision.annotate import auto_modes, improve_annotations
     from shared.errors import UserError
     from shared.files import atomic_write_text
 
@@ -221,13 +221,13 @@ def reconstruct_job(db: Database, settings: Settings, job_id: str) -> Outcome:
             blank = get_blank(s, job.blank)
         auto_curves, auto_corners = auto_modes(annotations, blank)
         photo = read_photo_bytes(directory / job.photo)
-        better, vision = improve_for_photo(
-            photo, annotations, blank, refine=refine, auto_curves=auto_curves,
-            auto_corners=auto_corners, max_megapixels=settings.max_megapixels)
+        image = load_photo(photo, settings.max_megapixels)  # decoded once, for both steps
+        better, vision = improve_annotations(
+            image, annotations, blank, refine=refine, auto_curves=auto_curves, auto_corners=auto_corners)
         report = reconstruct_to_dir(
             photo, better, blank, directory,
             ReconstructOptions(max_megapixels=settings.max_megapixels, threads=settings.worker_threads),
-            report_extra={"vision": vision},
+            report_extra={"vision": vision}, image=image,
         )
     except UserError as e:
         return fail_stage(db, job_id, JobStatus.reconstructing, str(e), started, directory)

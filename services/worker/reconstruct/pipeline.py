@@ -276,12 +276,13 @@ def build_report(blank: BlankSpec, p: Plan, n_points: int, mesh_info: dict, anal
 
 def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: BlankSpec,
                        outdir: Path, options: ReconstructOptions | None = None, *,
-                       report_extra: dict | None = None) -> dict:
+                       report_extra: dict | None = None, image: np.ndarray | None = None) -> dict:
     """Decode, reconstruct and write key.stl, points.ply, curves.json, rectified.png,
     overlay.png and report.json into ``outdir`` all together; returns the report.
 
     ``report_extra`` (JSON-serialisable) is merged into report.json's top level, so a caller's
-    own block (e.g. the vision step's) is written in the same all-or-nothing set.
+    own block (e.g. the vision step's) is written in the same all-or-nothing set. ``image``: the
+    photo already decoded (the vision step needs its pixels first), so it is not decoded twice.
 
     The photo's header is checked first, then the annotations; nothing is created in ``outdir``
     unless every stage succeeded. The pixel work (decode, then the rectified image and the overlay
@@ -295,6 +296,8 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
     data = read_photo_bytes(photo)
     with _timed(timings, "header"):
         info = photo_info(data, opt.max_megapixels)
+    if image is not None and image.shape[:2] != (info.height, info.width):
+        raise ValueError(f"decoded image {image.shape[1]}x{image.shape[0]} is not the photo's {info.width}x{info.height}")
     p = plan(annotations, blank, (info.width, info.height), opt, timings)
     rect_times: dict[str, float] = {}
     overlay_times: dict[str, float] = {}
@@ -307,11 +310,11 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
 
     def pixel_work(pool: ThreadPoolExecutor) -> dict[str, bytes]:
         with _timed(rect_times, "decode"):
-            image = decode_photo(data, info)
-        overlay = pool.submit(overlay_png, image)  # on the second core, beside the rectification
+            pixels = decode_photo(data, info) if image is None else image
+        overlay = pool.submit(overlay_png, pixels)  # on the second core, beside the rectification
         try:
             with _timed(rect_times, "rectify"):
-                rectified = render_rectified(image, p)
+                rectified = render_rectified(pixels, p)
             with _timed(rect_times, "encode_rectified_png"):
                 rect_png = _png(rectified, opt.png_compression)
         finally:

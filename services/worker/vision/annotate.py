@@ -17,7 +17,6 @@ import numpy as np
 
 from services.worker.bitting.decode import decode_bitting
 from services.worker.bitting.snap import snap_to_code as snap_curve
-from services.worker.reconstruct.photo import load_photo
 from services.worker.reconstruct.pipeline import ReconstructOptions, plan
 from services.worker.vision import confidence as conf
 from services.worker.vision.edges import apply_h, homography, to_gray
@@ -381,17 +380,6 @@ def merge_into_report(outdir: Path, vision: dict) -> dict:
     report["vision"] = vision
     atomic_write_text(path, json.dumps(report, indent=2) + "\n")
     return report
-
-
-def improve_for_photo(
-    photo: Path | bytes, annotations: Annotations, blank: BlankSpec, *, refine: bool = True,
-    snap_to_code: bool = False, auto_curves: bool = False, auto_corners: bool = False,
-    max_megapixels: float = 100,
-) -> tuple[Annotations, dict]:
-    """``improve_annotations`` on a photo file or its bytes (decoded with the pipeline's checks)."""
-    image = load_photo(photo, max_megapixels)
-    return improve_annotations(image, annotations, blank, refine=refine, snap_to_code=snap_to_code,
-                               auto_curves=auto_curves, auto_corners=auto_corners)
 
 
 def summary_line(vision: dict) -> str:

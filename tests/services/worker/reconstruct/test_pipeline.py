@@ -210,3 +210,21 @@ def test_one_thread_still_leaves_nothing_on_a_pixel_failure(tmp_path, blanks, mo
     with pytest.raises(RuntimeError, match="encoder crashed"):
         reconstruct_to_dir(jpeg(d.image), d.annotations, blank, tmp_path / "out", ReconstructOptions(threads=1))
     assert existing(tmp_path / "out") == []
+
+
+def test_a_photo_decoded_by_the_caller_is_not_decoded_again_and_gives_the_same_files(tmp_path, blanks, monkeypatch):
+    from services.worker.reconstruct import photo as photo_mod
+
+    blank = blanks["KW1"]
+    d = draw_photo(blank)
+    data = jpeg(d.image)
+    reconstruct_to_dir(data, d.annotations, blank, tmp_path / "own")
+    image = photo_mod.load_photo(data)
+    monkeypatch.setattr(pipeline, "decode_photo", lambda *a: pytest.fail("decoded twice"))
+    reconstruct_to_dir(data, d.annotations, blank, tmp_path / "given", image=image)
+    for name in OUTPUT_FILES:
+        if name != "report.json":  # timings differ
+            assert (tmp_path / "own" / name).read_bytes() == (tmp_path / "given" / name).read_bytes(), name
+    with pytest.raises(ValueError, match="is not the photo's"):
+        reconstruct_to_dir(data, d.annotations, blank, tmp_path / "wrong", image=image[:-1])
+    assert not (tmp_path / "wrong").exists()
