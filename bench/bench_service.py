@@ -6,7 +6,8 @@
 2. Pipeline throughput (reconstruct + slice of 1600×1200 synthetic photos) with 1 and 2 worker
    processes: 24 jobs are queued first, then the workers start; jobs per minute from the first
    stage a worker started to the last job ``ready`` (the jobs' own timestamps).
-   Target: 2 workers ≥ 1.7× one, on 2 cores.
+   Target: 2 workers ≥ 1.7× one, on 2 cores, for jobs an operator submitted confirmed (none
+   waits for a person); a submitter's jobs held for review, confirmed by the poller, alongside.
 
 Prints one Markdown section (``## Job service``). Needs Postgres at 127.0.0.1:5432 and Redis at
 127.0.0.1:6379, like the test suite.
@@ -180,15 +181,18 @@ def _t(s: str | None) -> datetime | None:
     return datetime.fromisoformat(s.replace("Z", "+00:00")) if s else None
 
 
-def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict:
+def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]], held: bool) -> dict:
     """Queue the jobs first, then start the workers and time the jobs through them.
 
     The span runs from the first stage any worker started to the last job ready, so neither the
     submissions (which would pace a fast farm) nor the workers' start-up is counted.
+    ``held=False``: an operator submits the jobs confirmed, so none waits for a person and the
+    span is the workers' alone (the scaling target). ``held=True``: a submitter's jobs, held for
+    review where the photo does not confirm them; the poller confirms each as soon as it sees it.
     """
     with farm(tmp) as (children, env, url, _):
-        api = Api(url, create_token(env, "submitter", "bench"))
-        ids = [api.submit(*photos[i % len(photos)])["id"] for i in range(PIPELINE_JOBS)]
+        api = Api(url, create_token(env, "submitter" if held else "operator", "bench"))
+        ids = [api.submit(*photos[i % len(photos)], confirmed=not held)["id"] for i in range(PIPELINE_JOBS)]
         for w in range(workers):
             children.start(f"worker{w}", ["worker", "--concurrency", "1"])
 
@@ -216,7 +220,9 @@ def throughput(tmp: Path, workers: int, photos: list[tuple[bytes, str]]) -> dict
         (_t(j["stages"]["ready"]["started_at"]) - _t(j["stages"]["reconstructing"]["started_at"])).total_seconds()
         for j in jobs
     ]
-    return {"span_s": span, "jobs_per_min": 60.0 * len(jobs) / span, "job_p50_s": statistics.median(busy)}
+    reviewed = sum("review" in j["stages"] for j in jobs)
+    return {"span_s": span, "jobs_per_min": 60.0 * len(jobs) / span, "job_p50_s": statistics.median(busy),
+            "reviewed": reviewed}
 
 
 def api_errors(log_path: Path) -> list[str]:
@@ -242,13 +248,14 @@ def main() -> int:
             load = asyncio.run(submissions(url, create_token(env, "submitter", "bench"), big, annotations))
         causes = api_errors(api_child.log_path)
         photos = [synth_photo(tmp, 1600, 1200, seed=s) for s in (3, 5)]
-        runs: dict[int, list[dict]] = {1: [], 2: []}
-        for _ in range(ROUNDS):  # alternate, so drift in the machine's load hits both alike
-            for n in (1, 2):
-                runs[n].append(throughput(tmp, n, photos))
-    one = {"jobs_per_min": statistics.median(r["jobs_per_min"] for r in runs[1])}
-    two = {"jobs_per_min": statistics.median(r["jobs_per_min"] for r in runs[2])}
-    ratio = two["jobs_per_min"] / one["jobs_per_min"]
+        runs: dict[tuple[bool, int], list[dict]] = {(h, n): [] for h in (False, True) for n in (1, 2)}
+        for _ in range(ROUNDS):  # alternate, so drift in the machine's load hits all alike
+            for held in (False, True):
+                for n in (1, 2):
+                    runs[held, n].append(throughput(tmp, n, photos, held))
+    med = {k: statistics.median(r["jobs_per_min"] for r in v) for k, v in runs.items()}
+    ratio = med[False, 2] / med[False, 1]
+    held_ratio = med[True, 2] / med[True, 1]
     cores = os.cpu_count()
     print("## Job service\n")
     print(f"`bench/bench_service.py`: real `keyprint api` and `keyprint worker` processes on Postgres and "
@@ -267,16 +274,24 @@ def main() -> int:
         print(f"What the API logged for its errors: {'; '.join(causes)}.")
     print("\n### Pipeline throughput (reconstruct + slice, 1600×1200 photos)\n")
     print(f"{PIPELINE_JOBS} jobs queued first, then the workers started; {ROUNDS} rounds, 1 and 2 "
-          f"workers alternating; load average {load_avg:.1f} when the benchmark started.\n")
-    print("| workers | jobs/min per round | median jobs/min | span per round (first stage started → last ready) |")
-    print("| ---: | --- | ---: | --- |")
-    for n, med in ((1, one), (2, two)):
-        per = ", ".join(f"{r['jobs_per_min']:.1f}" for r in runs[n])
-        spans = ", ".join(f"{r['span_s']:.1f} s" for r in runs[n])
-        print(f"| {n} | {per} | {med['jobs_per_min']:.1f} | {spans} |")
-    print(f"\n2 workers / 1 worker (medians): **{ratio:.2f}×** (target ≥ 1.7× on 2 cores: "
-          f"**{'met' if ratio >= 1.7 else 'NOT met'}**).")
-    if ratio > 2.0 or max(r["jobs_per_min"] for r in runs[1]) > 1.5 * min(r["jobs_per_min"] for r in runs[1]):
+          f"workers and both kinds of job alternating; load average {load_avg:.1f} when the benchmark "
+          "started. *Confirmed*: an operator submits the jobs confirmed, so none waits for a person "
+          "(the workers' own throughput). *Held*: a submitter's jobs; those the photo does not confirm "
+          "wait in review, and the benchmark confirms each as soon as its poll (every 0.5 s) sees it, "
+          "as an attentive owner would.\n")
+    print("| jobs | workers | jobs/min per round | median jobs/min | span per round (first stage started → last ready) | held for review |")
+    print("| --- | ---: | --- | ---: | --- | ---: |")
+    for held in (False, True):
+        for n in (1, 2):
+            rs = runs[held, n]
+            per = ", ".join(f"{r['jobs_per_min']:.1f}" for r in rs)
+            spans = ", ".join(f"{r['span_s']:.1f} s" for r in rs)
+            print(f"| {'held' if held else 'confirmed'} | {n} | {per} | {med[held, n]:.1f} | {spans} | "
+                  f"{statistics.median(r['reviewed'] for r in rs):.0f} of {PIPELINE_JOBS} |")
+    print(f"\n2 workers / 1 worker (medians), confirmed jobs: **{ratio:.2f}×** (target ≥ 1.7× on 2 cores: "
+          f"**{'met' if ratio >= 1.7 else 'NOT met'}**). Held jobs: {held_ratio:.2f}× (the workers wait "
+          "for the confirmations once the queue runs dry; no target).")
+    if ratio > 2.0 or max(r["jobs_per_min"] for r in runs[False, 1]) > 1.5 * min(r["jobs_per_min"] for r in runs[False, 1]):
         print("\nThe rounds swing with the other processes on this shared machine (a ratio above 2 on "
               "2 cores means its load fell during the run); rerun on a quiet machine for a clean ratio.")
     return 0

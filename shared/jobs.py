@@ -86,8 +86,10 @@ def publish_job(session: Session, job: Job) -> None:
 
 def create_job(
     session: Session, *, job_id: str, owner: str, annotations: Annotations, photo: str,
-    refine: bool = True,
+    refine: bool = True, confirmed: bool = False,
 ) -> Job:
+    """A submitted job. ``confirmed``: a person vouches for the annotations already (an operator's
+    submission), so the job is never held for review."""
     now = utcnow()
     job = Job(
         id=job_id,
@@ -103,12 +105,13 @@ def create_job(
         artifacts=[],
         attempts=0,
         refine=refine,
-        confirmed=False,
+        confirmed=confirmed,
     )
     session.add(job)
     session.flush()
     audit(session, owner, "submit", job_id=job_id,
-          detail=f"blank {annotations.blank}" + ("" if refine else ", refinement off"))
+          detail=f"blank {annotations.blank}" + ("" if refine else ", refinement off")
+          + (", confirmed at submission" if confirmed else ""))
     publish_job(session, job)
     return job
 

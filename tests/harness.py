@@ -193,11 +193,12 @@ class Api:
             return False
         return r.status_code == 200 and r.json().get("status") == "ok"
 
-    def submit(self, photo: bytes, annotations: str) -> dict:
+    def submit(self, photo: bytes, annotations: str, *, confirmed: bool = False) -> dict:
+        """``confirmed``: the annotations are vouched for (an operator's token), never held for review."""
         r = self.http.post(
             "/api/jobs",
             files={"photo": ("photo.jpg", photo, "image/jpeg")},
-            data={"annotations": annotations},
+            data={"annotations": annotations, **({"confirmed": "true"} if confirmed else {})},
         )
         assert r.status_code == 201, r.text
         return r.json()

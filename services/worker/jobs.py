@@ -257,6 +257,7 @@ def slice_job(db: Database, settings: Settings, job_id: str) -> Outcome:
         from services.worker.slicer import slice_to_file
     except ImportError:  # the package's export may lag its module
         from services.worker.slicer.files import slice_to_file
+    from services.worker.slicer.pipeline import SliceOptions
     from shared.errors import UserError
     from shared.printer_profiles import default_profile
 
@@ -269,7 +270,8 @@ def slice_job(db: Database, settings: Settings, job_id: str) -> Outcome:
     try:
         with db.session() as s:
             profile = default_profile(s)
-        summary = slice_to_file(directory / "key.stl", stage_dir / "key.gcode", profile)
+        summary = slice_to_file(directory / "key.stl", stage_dir / "key.gcode", profile,
+                                SliceOptions(threads=settings.worker_threads))
         os.replace(stage_dir / "key.gcode", directory / "key.gcode")
     except UserError as e:
         return fail_stage(db, job_id, JobStatus.slicing, str(e), started, directory)

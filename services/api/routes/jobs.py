@@ -80,7 +80,12 @@ def submit_job(
                                      "blank (automatic corners and curves) where the blank allows it")],
     refine: Annotated[bool, Form(description="snap the clicks to the photo's edges (false: the "
                                  "paper's method, the clicks as given)")] = True,
+    confirmed: Annotated[bool, Form(description="a person has checked these annotations: the job is "
+                                    "never held for review (operators and admins only)")] = False,
 ) -> JobPublic:
+    if confirmed and not who.can(Role.operator):
+        raise HTTPException(403, "only operators and admins may submit a job as confirmed "
+                            "(a confirmed job is never held for review)")
     data = read_upload_sync(photo, int(settings.max_upload_mb * MB), "photo")
     checked = check_photo(data, settings.max_megapixels)
     job_id = new_job_id()
@@ -93,7 +98,7 @@ def submit_job(
         atomic_write_bytes(job_dir / name, checked.data)
         parsed, _blank = check_annotations(session, annotations, checked)
         job = create_job(session, job_id=job_id, owner=who.name, annotations=parsed, photo=name,
-                         refine=refine)
+                         refine=refine, confirmed=confirmed)
         public = job_public(job)
         session.commit()
     except BaseException:

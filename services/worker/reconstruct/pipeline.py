@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -26,6 +26,7 @@ from services.worker.reconstruct import overlay as overlay_mod
 from services.worker.reconstruct import rectify as rectify_mod
 from services.worker.reconstruct import sections as sections_mod
 from services.worker.reconstruct.photo import PhotoInfo, decode_photo, photo_info, read_photo_bytes
+from services.worker.threads import executor
 from shared.errors import UserError
 from shared.files import staged_outputs
 from shared.schemas.annotations import Annotations
@@ -33,24 +34,6 @@ from shared.schemas.blank import BlankSpec
 
 MAX_CLOUD_POINTS = 30_000_000  # ~360 MB of float32: beyond it the options ask for too fine a cloud
 OUTPUT_FILES = ("key.stl", "points.ply", "curves.json", "rectified.png", "overlay.png", "report.json")
-
-
-class _InlineExecutor:
-    """``submit`` runs the task at once: the pixel and solid stages in sequence, on one thread."""
-
-    def submit(self, fn, *args) -> Future:  # noqa: ANN001
-        done: Future = Future()
-        try:
-            done.set_result(fn(*args))
-        except BaseException as e:  # noqa: BLE001 - handed to the caller through the future
-            done.set_exception(e)
-        return done
-
-    def __enter__(self) -> _InlineExecutor:
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        return None
 
 
 @dataclass(frozen=True)
@@ -308,7 +291,7 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
         with _timed(overlay_times, "encode_overlay_png"):
             return _png(overlay, opt.png_compression)
 
-    def pixel_work(pool: ThreadPoolExecutor) -> dict[str, bytes]:
+    def pixel_work(pool: Executor) -> dict[str, bytes]:
         with _timed(rect_times, "decode"):
             pixels = decode_photo(data, info) if image is None else image
         overlay = pool.submit(overlay_png, pixels)  # on the second core, beside the rectification
@@ -321,9 +304,7 @@ def reconstruct_to_dir(photo: Path | bytes, annotations: Annotations, blank: Bla
             overlay_bytes = overlay.result()
         return {"rectified.png": rect_png, "overlay.png": overlay_bytes}
 
-    executor = (ThreadPoolExecutor(max_workers=2, thread_name_prefix="keyprint-pixels")
-                if opt.threads > 1 else _InlineExecutor())
-    with executor as pool:
+    with executor(min(opt.threads, 2), "keyprint-pixels") as pool:
         pixels = pool.submit(pixel_work, pool)
         try:
             points, key, info_mesh, volume, more = build_solid(p, blank, opt, timings)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,10 +17,9 @@ from services.worker.slicer.layers import plan_layers, sections
 from services.worker.slicer.mesh import orient_mesh, place_on_bed, validate_mesh
 from services.worker.slicer.motion import estimate_time, format_duration
 from services.worker.slicer.toolpaths import FillSettings, Kind, ToolPath, plan_layer, skirt_brim
+from services.worker.threads import executor
 from shared.errors import UserError
 from shared.schemas.printer_profile import PrinterProfile
-
-PLAN_THREADS = 2
 
 
 class SliceOptions(BaseModel):
@@ -45,6 +43,11 @@ class SliceOptions(BaseModel):
     position: tuple[float, float] | None = Field(default=None, description="part centre on the bed, mm")
     z_hop_mm: float | None = Field(default=None, ge=0, le=5, description="overrides the profile's")
     timeout_s: float = Field(default=300.0, gt=0, description="PrusaSlicer backend time limit")
+    threads: int = Field(
+        default=2, ge=1, le=64,
+        description="threads for sectioning and planning (GEOS releases the GIL); a worker process "
+        "passes its ``worker_threads`` so processes, not threads, share out the cores",
+    )
 
 
 class SliceSummary(BaseModel):
@@ -159,14 +162,15 @@ def slice_mesh(
     if height < options.first_layer_height_mm * 0.5:
         raise UserError(f"the part is {height:.3f} mm thin: less than half a first layer")
     plan = plan_layers(height, options.layer_height_mm, options.first_layer_height_mm)
-    halves = np.array_split(plan.mid, PLAN_THREADS)
-    with ThreadPoolExecutor(max_workers=PLAN_THREADS) as pool:
-        secs = [sec for part in pool.map(lambda zs: sections(placed, zs), halves) for sec in part]
+    threads = options.threads
+    with executor(threads, "keyprint-slice") as pool:
+        parts = pool.map(lambda zs: sections(placed, zs), np.array_split(plan.mid, threads))
+        secs = [sec for part in parts for sec in part]
     if not any(not s.is_empty for s in secs):
         raise UserError("the part has no printable cross-section")
     masks = _sparse_masks(secs, options)
-    # A prismatic part repeats its section: plan each (section, direction) once, in two threads
-    # (GEOS releases the GIL). Every plan starts from the part's front-left corner, so a plan
+    # A prismatic part repeats its section: plan each (section, direction) once, in ``threads``
+    # threads (GEOS releases the GIL). Every plan starts from the part's front-left corner, so a plan
     # does not depend on the layer before it.
     start = np.asarray(placed.bounds[0][:2], dtype=float)
     fills, keys, todo = [], [], {}
@@ -175,7 +179,7 @@ def slice_mesh(
         fills.append(FillSettings(w, options.perimeters, options.infill_density, angle, options.infill_overlap))
         keys.append((section_key(sec, masks[i]), angle % 180.0))
         todo.setdefault(keys[-1], i)
-    with ThreadPoolExecutor(max_workers=PLAN_THREADS) as pool:
+    with executor(threads, "keyprint-slice") as pool:
         planned = dict(zip(todo, pool.map(lambda i: plan_layer(secs[i], fills[i], masks[i], start),
                                           todo.values()), strict=True))
     regions: dict[bytes, object] = {}

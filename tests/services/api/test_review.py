@@ -86,6 +86,28 @@ def test_refinement_can_be_turned_off_at_upload(sqlite_api, synthetic):
     assert bad.status_code == 422 and "refine" in bad.json()["detail"]
 
 
+def test_an_operator_may_submit_a_job_confirmed_and_a_submitter_may_not(api, synthetic):
+    def post(who: str, confirmed: str):  # noqa: ANN202
+        return api.client.post(
+            "/api/jobs", headers=api.h(who), files={"photo": ("k.jpg", synthetic.jpeg, "image/jpeg")},
+            data={"annotations": json.dumps(synthetic.annotations), "confirmed": confirmed})
+
+    refused = post("alice", "true")
+    assert refused.status_code == 403
+    assert "only operators and admins may submit a job as confirmed" in refused.json()["detail"]
+    assert table_count(api, Job) == 0  # refused before anything was stored
+    jobs = api.settings.data_dir / "jobs"
+    assert not jobs.exists() or not any(jobs.iterdir())
+    for who in ("olga", "ada"):
+        r = post(who, "true")
+        assert r.status_code == 201, r.text
+        assert r.json()["confirmed"] is True and r.json()["status"] == "submitted"
+        audit = api.client.get(f"/api/jobs/{r.json()['id']}/audit", headers=api.h(who)).json()
+        assert audit[0]["detail"] == "blank TRK-A, confirmed at submission"
+    plain = post("alice", "false")
+    assert plain.status_code == 201 and plain.json()["confirmed"] is False
+
+
 REVIEW = {"confidence": 0.42, "needs_review": True, "predicted_max_deviation_mm": 0.17,
           "corners": {"O": 0.5, "P": 0.98, "R": 0.97, "Q": 0.5}, "curves": {"upper": 0.42},
           "code": "54122", "auto": ["curves"]}

@@ -29,14 +29,14 @@ def kw1():
     return synthesize(blank, seed=3, size=(1600, 1200))
 
 
-def new_job(settings, syn, annotations: dict, refine: bool = True) -> str:  # noqa: ANN001
+def new_job(settings, syn, annotations: dict, refine: bool = True, confirmed: bool = False) -> str:  # noqa: ANN001
     job_id = new_job_id()
     d = settings.data_dir / "jobs" / job_id
     d.mkdir(parents=True)
     (d / "photo.jpg").write_bytes(syn.jpeg)
     with get_database(settings).session() as s:
         create_job(s, job_id=job_id, owner="alice", annotations=parse_annotations(annotations),
-                   photo="photo.jpg", refine=refine)
+                   photo="photo.jpg", refine=refine, confirmed=confirmed)
     return job_id
 
 
@@ -91,6 +91,19 @@ def test_a_corrected_job_runs_again_and_is_never_held_twice(sqlite_settings, kw1
     j = public(sqlite_settings, job_id)
     assert j.review.needs_review and j.review.auto == []  # still unsure, but a person has decided
     assert j.status == JobStatus.slicing and j.confirmed and j.attempts == 2
+
+
+@pytest.mark.slow
+def test_a_job_confirmed_at_submission_goes_on_to_slicing_however_unsure(sqlite_settings, kw1):
+    db = get_database(sqlite_settings)
+    job_id = new_job(sqlite_settings, kw1, {"blank": "KW1", "corners": kw1.annotations["corners"]},
+                     confirmed=True)
+    assert reconstruct_job(db, sqlite_settings, job_id) == Outcome.done
+    j = public(sqlite_settings, job_id)
+    assert j.review.needs_review and j.review.auto == ["curves"]  # unsure, and still reported
+    assert j.status == JobStatus.slicing and j.confirmed and j.suggested_annotations is not None
+    assert slice_job(db, sqlite_settings, job_id) == Outcome.done
+    assert public(sqlite_settings, job_id).status == JobStatus.ready
 
 
 @pytest.mark.slow

@@ -167,6 +167,12 @@ def test_position_and_layer_height_options(track_mesh, d300):
     np.testing.assert_allclose(np.mean(r.summary.bounds, axis=0)[:2], [80, 60], atol=1e-3)
 
 
+def test_one_thread_slices_the_same_g_code_as_two(track_mesh, d300, track_sliced):
+    """A worker process keeps to its ``worker_threads``; the result must not depend on it."""
+    one = slice_mesh(track_mesh, d300, SliceOptions(threads=1))
+    assert one.gcode == track_sliced.gcode
+
+
 def test_slice_to_file_writes_atomically_and_returns_the_summary(track_stl, tmp_path, d300):
     out = tmp_path / "out" / "key.gcode"
     s = slice_to_file(track_stl, out, d300)
