@@ -401,5 +401,32 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
             page.wait_for_function("document.querySelector('#job-status').textContent === 'Ready'", timeout=30_000)
     finally:
         client.close()
+    assert page.locator("#confirmed-marks").count() == 0  # a submitter cannot skip the review
+    log.assert_clean()
+    ctx.close()
+
+    # an operator vouches for a job at submission: however unsure Keyprint is, it is not held
+    ctx = browser.new_context(viewport=VIEWPORT)
+    page = ctx.new_page()
+    log.watch(page)
+    sign_in(page, server["url"], server["tokens"]["operator"])
+    page.click("a.nav-link[href='/new']")
+    page.set_input_files("#photo-input", str(path))
+    page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
+    page.select_option("#blank-select", "KW1")
+    page.check("#auto-marks")
+    page.check("#confirmed-marks")
+    page.wait_for_function("!document.querySelector('#submit-job').disabled")
+    page.click("#submit-job")
+    page.wait_for_url(re.compile(r"/jobs/[0-9a-f]+$"), timeout=30_000)
+    job_id = page.url.rsplit("/", 1)[1]
+    op = Api(server["url"], server["tokens"]["operator"])
+    try:
+        op.wait_status(job_id, "ready", timeout_s=180)
+        job = op.job(job_id)
+        assert job["confirmed"] is True and "review" not in job["stages"] and job["review"]["auto"] == ["corners", "curves"]
+        assert op.audit(job_id)[0]["detail"] == "blank KW1, confirmed at submission"
+    finally:
+        op.close()
     log.assert_clean()
     ctx.close()

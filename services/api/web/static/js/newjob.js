@@ -11,6 +11,7 @@ import { clear, h, toast } from "./dom.js";
 import { confirmJob } from "./actions.js";
 import { apply, invert, warpBlade } from "./homography.js";
 import { navigate } from "./app.js";
+import { atLeast } from "./auth.js";
 
 const CURVES_OF = { track: ["lower", "upper"], edge: ["upper"], double_edge: ["lower", "upper"] };
 const MARGIN_MM = 1.0;
@@ -50,9 +51,12 @@ export async function render(main, _params, query) {
   const correcting = query.get("correct") === "1" ? query.get("from") : null; // a job in review
   const autoMarks = h("input", { type: "checkbox", id: "auto-marks" });
   const refineClicks = h("input", { type: "checkbox", id: "refine-clicks", checked: true });
+  // Operators may vouch for a job at submission: it then goes on to slicing without waiting in review.
+  const confirmedMarks = atLeast("operator") ? h("input", { type: "checkbox", id: "confirmed-marks" }) : null;
   const autoOptions = h("div", { class: "auto-options" },
     h("label", { class: "check" }, autoMarks, " Let Keyprint find what I leave unmarked: the curves, or the corners and the curves, where the blank allows it"),
-    h("label", { class: "check" }, refineClicks, " Snap my clicks to the photo's edges (off: use them as clicked)"));
+    h("label", { class: "check" }, refineClicks, " Snap my clicks to the photo's edges (off: use them as clicked)"),
+    confirmedMarks ? h("label", { class: "check" }, confirmedMarks, " Print without review: I vouch for the marks, however unsure Keyprint is (operators)") : null);
   autoMarks.addEventListener("change", () => update());
 
   const form = h("form", { class: "newjob", "aria-labelledby": "newjob-title" },
@@ -272,6 +276,7 @@ export async function render(main, _params, query) {
     fd.append("photo", file, file.name);
     fd.append("annotations", JSON.stringify(ann.annotations(blank.name)));
     if (!refineClicks.checked) fd.append("refine", "false");
+    if (confirmedMarks && confirmedMarks.checked) fd.append("confirmed", "true");
     try {
       const job = await api("/api/jobs", { method: "POST", form: fd });
       toast(`Job ${job.id.slice(0, 8)} submitted`, "ok");
