@@ -263,22 +263,7 @@ def fit_line(
     nprof = len(np.unique(profile_id))
     if nprof < 4:
         return None
-    best, best_score = None, -1.0
-    m = len(pts)
-    for _ in range(iterations):
-        i, j = rng.integers(0, m, 2)
-        if profile_id[i] == profile_id[j]:
-            continue
-        d = pts[j] - pts[i]
-        L = np.hypot(*d)
-        if L < 1e-6:
-            continue
-        nrm = np.array([-d[1], d[0]]) / L
-        dist = np.abs((pts - pts[i]) @ nrm)
-        inl = dist < tol
-        score = _unique_score(inl, dist, weights, profile_id, tol)
-        if score > best_score:
-            best_score, best = score, (nrm, -nrm @ pts[i])
+    best = _ransac(pts, weights, profile_id, tol, rng.integers(0, len(pts), (iterations, 2)))
     if best is None:
         return None
     nrm, c = best
@@ -315,11 +300,43 @@ def _one_per_profile(dist: np.ndarray, pid: np.ndarray, tol: float) -> np.ndarra
     return sel
 
 
-def _unique_score(inl, dist, w, pid, tol) -> float:
-    if not inl.any():
-        return 0.0
-    sel = _one_per_profile(np.where(inl, dist, np.inf), pid, tol)
-    return float((w[sel] * (1.0 - (dist[sel] / tol) ** 2)).sum())
+RANSAC_CELLS = 1 << 21  # hypotheses x points scored at once (16 MB of float64)
+
+
+def _ransac(pts, w, pid, tol, pairs) -> tuple[np.ndarray, float] | None:  # noqa: ANN001
+    """The best line (unit normal, offset) through two of the points, over all ``pairs``.
+
+    Every hypothesis is scored at once: per profile its closest inlier counts, weighted
+    ``w * (1 - (d / tol)^2)``; the first best pair wins (the loop this replaces, draw for draw).
+    A pair from one profile, or of coincident points, is no hypothesis.
+    """
+    order = np.argsort(pid, kind="stable")  # profiles contiguous, in the points' own order
+    ps, ws, ids = pts[order], w[order], pid[order]
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    lengths = np.diff(np.r_[starts, len(ids)])
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = pts[j] - pts[i]
+    L = np.hypot(d[:, 0], d[:, 1])
+    valid = (pid[i] != pid[j]) & (L >= 1e-6)
+    if not valid.any():
+        return None
+    nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.where(valid, L, 1.0)[:, None]
+    off = -np.einsum("hk,hk->h", nrm, pts[i])
+    scores = np.full(len(pairs), -np.inf)
+    step = max(1, RANSAC_CELLS // max(len(ps), 1))
+    for a in range(0, len(pairs), step):
+        b = min(a + step, len(pairs))
+        dist = np.abs(nrm[a:b] @ ps.T + off[a:b, None])
+        dist[dist >= tol] = np.inf
+        nearest = np.repeat(np.minimum.reduceat(dist, starts, axis=1), lengths, axis=1)
+        first = (dist == nearest) & np.isfinite(dist)
+        seen = np.cumsum(first, axis=1)  # the first of equally close points in a profile counts
+        before = np.repeat(np.where(starts[None, :] > 0, seen[:, np.maximum(starts - 1, 0)], 0), lengths, axis=1)
+        first &= seen - before == 1
+        gain = np.where(first, ws * (1.0 - (np.where(first, dist, 0.0) / tol) ** 2), 0.0)
+        scores[a:b] = np.where(valid[a:b], gain.sum(axis=1), -np.inf)
+    h = int(np.argmax(scores))
+    return nrm[h], float(off[h])
 
 
 def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:

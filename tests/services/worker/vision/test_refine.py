@@ -123,3 +123,43 @@ def test_glare_does_not_pull_the_curve():
         rc = refine_curve(sc.image, blank, cr.corners, cname, clicks)
         ref = curve_deviation(cr.corners, rc.points_px, blank, sc.x[middle], sc.truth[cname][middle])
         assert ref <= raw + 0.01, (cname, raw, ref)
+
+
+def test_line_ransac_scores_every_hypothesis_at_once_like_one_at_a_time():
+    """The vectorised RANSAC picks the pair the one-hypothesis-per-iteration loop would pick."""
+    from services.worker.vision.edges import _one_per_profile, _ransac
+
+    def one_at_a_time(pts, w, pid, tol, pairs):  # noqa: ANN001, ANN202
+        best, best_score = None, -1.0
+        for i, j in pairs:
+            d = pts[j] - pts[i]
+            L = np.hypot(*d)
+            if pid[i] == pid[j] or L < 1e-6:
+                continue
+            nrm = np.array([-d[1], d[0]]) / L
+            dist = np.abs((pts - pts[i]) @ nrm)
+            sel = _one_per_profile(np.where(dist < tol, dist, np.inf), pid, tol)
+            score = float((w[sel] * (1.0 - (dist[sel] / tol) ** 2)).sum())
+            if score > best_score:
+                best_score, best = score, (nrm, -nrm @ pts[i])
+        return best
+
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        per = int(rng.integers(1, 4))
+        pid = np.repeat(np.arange(int(rng.integers(4, 120))), per)
+        if trial % 2:
+            rng.shuffle(pid)
+        t = np.linspace(0, 300, len(pid))
+        pts = np.column_stack([t, 0.2 * t]) + rng.normal(0, 0.3, (len(pid), 2))
+        wild = rng.random(len(pid)) < 0.3
+        pts[wild] += rng.normal(0, 15, (int(wild.sum()), 2))
+        pts[1::7] = pts[::7][: len(pts[1::7])]  # coincident points: ties within a profile, empty pairs
+        w = rng.random(len(pid)) + 0.1
+        pairs = rng.integers(0, len(pid), (150, 2))
+        want, got = one_at_a_time(pts, w, pid, 1.0, pairs), _ransac(pts, w, pid, 1.0, pairs)
+        assert (want is None) == (got is None)
+        if want is not None:  # the same line (a pair drawn both ways ties: its normal's sign may differ)
+            sign = np.sign(got[0] @ want[0])
+            np.testing.assert_allclose(sign * got[0], want[0], atol=1e-9)
+            assert abs(sign * got[1] - want[1]) < 1e-6
