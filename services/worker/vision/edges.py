@@ -243,6 +243,7 @@ class LineFit:
     rms: float  # px, inliers' distance to the line
     spread: float  # px, extent of the inliers along the line
     ok: bool
+    loose: bool = False  # fits its profiles' edges consistently but not tightly enough to be trusted alone
 
 
 def fit_line(

@@ -47,6 +47,8 @@ SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
 LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
+LOOSE_MAX_RMS_PX = 0.6  # a line this loose still places a corner along a trusted one ...
+LOOSE_MIN_SHARE = 0.7  # ... when it explains at least this share of the profiles that saw an edge
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 CURVE_CLICK_SIGMA_PX = 1.5  # ... as the prior of a curve's vertices (people rarely click better; weaker lets the photo fix a 2-3 sigma click)
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
@@ -113,7 +115,7 @@ class CornerRefinement:
     moved_px: dict[str, float]
     sigma_px: dict[str, float]
     lines: dict[str, LineReport] = field(default_factory=dict)
-    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "projected" | "click"
+    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "loose" | "projected" | "click"
 
 
 # Which way (along each boundary line's profile normal) the face lies.
@@ -165,8 +167,9 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     px[~np.isfinite(off)] = np.nan
     fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
     if fit is not None:
-        fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
-                  and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
+        supported = fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates) and fit.spread >= 0.25 * expected * ppm
+        fit.ok = supported and fit.rms <= LINE_MAX_RMS_PX
+        fit.loose = supported and fit.rms <= LOOSE_MAX_RMS_PX and fit.inliers >= LOOSE_MIN_SHARE * fit.candidates
     if (fit is None or not fit.ok) and name in FAINT_LINES:
         faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
         if faint is not None and faint.spread >= 0.25 * expected * ppm:
@@ -281,6 +284,12 @@ def refine_corners(
             elif len(good) == 1:  # on the one trusted line, at the click's position along it
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
+                # ... or where the other line, consistent but loose, crosses it: far closer than the
+                # click along it (development and validation photos: 0.18 px median against 0.6)
+                loose = [f for f in lines if f is not None and not f.ok and f.loose]
+                q = intersect(good[0].abc, loose[0].abc) if loose else None
+                if q is not None and np.hypot(*(q - click)) <= MAX_PROJECT_MOVE_PX:
+                    p, how = q, "loose"
             limit = MAX_CORNER_MOVE_PX if how == "intersection" else MAX_PROJECT_MOVE_PX
             if p is None or np.hypot(*(p - click)) > limit:
                 nxt[c], modes[c] = clicked[c], "click"
@@ -295,6 +304,9 @@ def refine_corners(
             continue
         if modes[c] == "projected":
             sigma[c] = CLICK_SIGMA_PX  # along the line the click's own error remains
+            continue
+        if modes[c] == "loose":  # along the trusted line, the loose line's scatter (it may be biased)
+            sigma[c] = round(float(max(f.rms for f in (fits[n] for n in LINE_OF[c]) if f is not None)), 4)
             continue
         p = np.array(current[c])
         s2 = 0.0
