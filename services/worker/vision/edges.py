@@ -244,6 +244,7 @@ class LineFit:
     spread: float  # px, extent of the inliers along the line
     ok: bool
     loose: bool = False  # fits its profiles' edges consistently but not tightly enough to be trusted alone
+    centre: np.ndarray | None = None  # (2,) px, the inliers' weighted mean: where the line is best known
 
 
 def fit_line(
@@ -303,6 +304,7 @@ def fit_line(
         rms=float(np.sqrt(np.mean(dist**2))),
         spread=float(along.max() - along.min()),
         ok=True,
+        centre=mu,
     )
 
 

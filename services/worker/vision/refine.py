@@ -49,6 +49,7 @@ LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles 
 LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
 LOOSE_MAX_RMS_PX = 0.6  # a line this loose still places a corner along a trusted one ...
 LOOSE_MIN_SHARE = 0.7  # ... when it explains at least this share of the profiles that saw an edge
+LOOSE_MAX_REACH = 0.75  # ... and the corner is at most this many support lengths from its centre
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 CURVE_CLICK_SIGMA_PX = 1.5  # ... as the prior of a curve's vertices (people rarely click better; weaker lets the photo fix a 2-3 sigma click)
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
@@ -226,6 +227,15 @@ def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | Non
                    rms=max(rms, 0.1), spread=float(np.hypot(*d)), ok=rms <= FAINT_MAX_RMS_PX and snr >= FAINT_MIN_SNR)
 
 
+def _within_support(fit: LineFit, p: np.ndarray) -> bool:
+    """Whether ``p`` (px, on the line) lies within ``LOOSE_MAX_REACH`` of the line's support
+    (its length from the inliers' centre; 0.5 is the support's end)."""
+    if fit.centre is None:
+        return False
+    t = np.array([-fit.abc[1], fit.abc[0]])
+    return abs(float((np.asarray(p) - fit.centre) @ t)) <= LOOSE_MAX_REACH * max(fit.spread, 1e-6)
+
+
 def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float:
     n = max(fit.inliers, 1)
     spread = max(fit.spread, 1e-6)
@@ -285,12 +295,14 @@ def refine_corners(
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
                 # ... or where the other line, consistent but loose, crosses it: far closer than the
-                # click along it (development and validation photos: 0.18 px median against 0.6)
+                # click along it (development and validation photos, 85 such corners: 0.18 px median
+                # against 0.66), but only within its own support: carried past it, its slope error
+                # grows (a short uncut run of an upper edge missed the tip's corner by 1-3 px)
                 loose = [f for f in lines if f is not None and not f.ok and f.loose]
                 q = intersect(good[0].abc, loose[0].abc) if loose else None
-                if q is not None and np.hypot(*(q - click)) <= MAX_PROJECT_MOVE_PX:
+                if q is not None and np.hypot(*(q - click)) <= MAX_CORNER_MOVE_PX and _within_support(loose[0], q):
                     p, how = q, "loose"
-            limit = MAX_CORNER_MOVE_PX if how == "intersection" else MAX_PROJECT_MOVE_PX
+            limit = MAX_CORNER_MOVE_PX if how in ("intersection", "loose") else MAX_PROJECT_MOVE_PX
             if p is None or np.hypot(*(p - click)) > limit:
                 nxt[c], modes[c] = clicked[c], "click"
             else:
