@@ -289,8 +289,13 @@ def refine_corners(
             good = [f for f in lines if f is not None and f.ok]
             click = np.array(clicked[c])
             p, how = None, "click"
+            loose = [f for f in lines if f is not None and not f.ok and f.loose]
             if len(good) == 2:
                 p, how = intersect(good[0].abc, good[1].abc), "intersection"
+            elif len(loose) == 2:  # two loose lines, each at the corner within its own support
+                q = intersect(loose[0].abc, loose[1].abc)
+                if q is not None and all(_within_support(f, q) for f in loose):
+                    p, how = q, "loose"
             elif len(good) == 1:  # on the one trusted line, at the click's position along it
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
@@ -298,7 +303,6 @@ def refine_corners(
                 # click along it (development and validation photos, 85 such corners: 0.18 px median
                 # against 0.66), but only within its own support: carried past it, its slope error
                 # grows (a short uncut run of an upper edge missed the tip's corner by 1-3 px)
-                loose = [f for f in lines if f is not None and not f.ok and f.loose]
                 q = intersect(good[0].abc, loose[0].abc) if loose else None
                 if q is not None and np.hypot(*(q - click)) <= MAX_CORNER_MOVE_PX and _within_support(loose[0], q):
                     p, how = q, "loose"
@@ -317,8 +321,9 @@ def refine_corners(
         if modes[c] == "projected":
             sigma[c] = CLICK_SIGMA_PX  # along the line the click's own error remains
             continue
-        if modes[c] == "loose":  # along the trusted line, the loose line's scatter (it may be biased)
-            sigma[c] = round(float(max(f.rms for f in (fits[n] for n in LINE_OF[c]) if f is not None)), 4)
+        if modes[c] == "loose":  # the loose lines' scatter (they may be biased), not their rms / sqrt(n)
+            loose_rms = [f.rms for f in (fits[n] for n in LINE_OF[c]) if f is not None and not f.ok]
+            sigma[c] = round(float(np.sqrt(np.sum(np.square(loose_rms)))), 4)
             continue
         p = np.array(current[c])
         s2 = 0.0
