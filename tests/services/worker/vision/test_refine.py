@@ -123,3 +123,45 @@ def test_glare_does_not_pull_the_curve():
         rc = refine_curve(sc.image, blank, cr.corners, cname, clicks)
         ref = curve_deviation(cr.corners, rc.points_px, blank, sc.x[middle], sc.truth[cname][middle])
         assert ref <= raw + 0.01, (cname, raw, ref)
+
+
+def _line_through(p, q, support, rms, ok, loose):
+    """A LineFit through photo points ``p`` and ``q`` whose inliers span ``support`` (two points
+    on the line, px)."""
+    from services.worker.vision.edges import LineFit
+
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    d = (q - p) / np.hypot(*(q - p))
+    n = np.array([-d[1], d[0]])
+    a, b = np.asarray(support[0], float), np.asarray(support[1], float)
+    return LineFit(abc=np.array([n[0], n[1], -n @ p]), inliers=90, candidates=100, rms=rms,
+                   spread=float(np.hypot(*(b - a))), ok=ok, loose=loose, centre=(a + b) / 2)
+
+
+@pytest.mark.parametrize("reach", ["within", "beyond"])
+def test_corner_from_a_loose_line_only_within_its_support(monkeypatch, reach):
+    """A corner with one trusted line lies where a loose but consistent line crosses it (not at
+    the click's place along the trusted line), but only where the loose line has data: carried
+    past its support its slope error grows, and the click's place along the line stands."""
+    import services.worker.vision.refine as refine
+
+    blank = BLANKS["KW1"]
+    truth = {"O": (100.0, 300.0), "P": (900.0, 300.0), "R": (900.0, 60.0), "Q": (100.0, 60.0)}
+    clicks = {**truth, "R": (900.0, 62.0)}  # R clicked 2 px off along the tip line
+    near_r = [(700.0, 60.0), (880.0, 60.0)] if reach == "within" else [(100.0, 60.0), (250.0, 60.0)]
+    fits = {
+        "lower": _line_through(truth["O"], truth["P"], [truth["O"], truth["P"]], 0.1, True, True),
+        "tip": _line_through(truth["P"], truth["R"], [truth["P"], truth["R"]], 0.1, True, True),
+        "shoulder": _line_through(truth["O"], truth["Q"], [truth["O"], truth["Q"]], 0.1, True, True),
+        "upper": _line_through(truth["Q"], truth["R"], near_r, 0.45, False, True),
+    }
+    monkeypatch.setattr(refine, "trace_line", lambda gray, H, blank, name, *a, **k: (fits[name], 1.0))
+    cr = refine.refine_corners(np.zeros((400, 1000), np.float32), blank, clicks)
+    if reach == "within":
+        assert cr.mode["R"] == "loose" and np.hypot(*np.subtract(cr.corners["R"], truth["R"])) < 1e-6
+        assert cr.sigma_px["R"] == pytest.approx(0.45)  # the loose line's scatter, not rms / sqrt(n)
+    else:
+        assert cr.mode["R"] == "projected" and cr.corners["R"] == pytest.approx(clicks["R"])
+    # Q (the shoulder trusted, the upper edge loose) is the loose intersection only in the
+    # layout whose support (next to the shoulder) reaches it
+    assert cr.mode["Q"] == ("loose" if reach == "beyond" else "projected")
