@@ -47,6 +47,9 @@ SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
 LINE_MAX_RMS_PX = 0.35  # ... and fit them this tightly; a mixture of face and wall edges does not
+LOOSE_MAX_RMS_PX = 0.6  # a line this loose still places a corner along a trusted one ...
+LOOSE_MIN_SHARE = 0.7  # ... when it explains at least this share of the profiles that saw an edge
+LOOSE_MAX_REACH = 0.75  # ... and the corner is at most this many support lengths from its centre
 CLICK_SIGMA_PX = 1.0  # what a click is assumed to be worth, px
 CURVE_CLICK_SIGMA_PX = 1.5  # ... as the prior of a curve's vertices (people rarely click better; weaker lets the photo fix a 2-3 sigma click)
 MAX_CORNER_MOVE_PX = 4.0  # a refined corner further than this from its click is not trusted
@@ -113,7 +116,7 @@ class CornerRefinement:
     moved_px: dict[str, float]
     sigma_px: dict[str, float]
     lines: dict[str, LineReport] = field(default_factory=dict)
-    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "projected" | "click"
+    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "loose" | "projected" | "click"
 
 
 # Which way (along each boundary line's profile normal) the face lies.
@@ -165,8 +168,9 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     px[~np.isfinite(off)] = np.nan
     fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
     if fit is not None:
-        fit.ok = (fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
-                  and fit.spread >= 0.25 * expected * ppm and fit.rms <= LINE_MAX_RMS_PX)
+        supported = fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates) and fit.spread >= 0.25 * expected * ppm
+        fit.ok = supported and fit.rms <= LINE_MAX_RMS_PX
+        fit.loose = supported and fit.rms <= LOOSE_MAX_RMS_PX and fit.inliers >= LOOSE_MIN_SHARE * fit.candidates
     if (fit is None or not fit.ok) and name in FAINT_LINES:
         faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
         if faint is not None and faint.spread >= 0.25 * expected * ppm:
@@ -223,6 +227,15 @@ def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | Non
                    rms=max(rms, 0.1), spread=float(np.hypot(*d)), ok=rms <= FAINT_MAX_RMS_PX and snr >= FAINT_MIN_SNR)
 
 
+def _within_support(fit: LineFit, p: np.ndarray) -> bool:
+    """Whether ``p`` (px, on the line) lies within ``LOOSE_MAX_REACH`` of the line's support
+    (its length from the inliers' centre; 0.5 is the support's end)."""
+    if fit.centre is None:
+        return False
+    t = np.array([-fit.abc[1], fit.abc[0]])
+    return abs(float((np.asarray(p) - fit.centre) @ t)) <= LOOSE_MAX_REACH * max(fit.spread, 1e-6)
+
+
 def _corner_sigma(fit: LineFit, corner: np.ndarray, pts_mu_dist: float) -> float:
     n = max(fit.inliers, 1)
     spread = max(fit.spread, 1e-6)
@@ -276,12 +289,24 @@ def refine_corners(
             good = [f for f in lines if f is not None and f.ok]
             click = np.array(clicked[c])
             p, how = None, "click"
+            loose = [f for f in lines if f is not None and not f.ok and f.loose]
             if len(good) == 2:
                 p, how = intersect(good[0].abc, good[1].abc), "intersection"
+            elif len(loose) == 2:  # two loose lines, each at the corner within its own support
+                q = intersect(loose[0].abc, loose[1].abc)
+                if q is not None and all(_within_support(f, q) for f in loose):
+                    p, how = q, "loose"
             elif len(good) == 1:  # on the one trusted line, at the click's position along it
                 a, b, cc = good[0].abc
                 p, how = click - (a * click[0] + b * click[1] + cc) * np.array([a, b]), "projected"
-            limit = MAX_CORNER_MOVE_PX if how == "intersection" else MAX_PROJECT_MOVE_PX
+                # ... or where the other line, consistent but loose, crosses it: far closer than the
+                # click along it (development and validation photos, 85 such corners: 0.18 px median
+                # against 0.66), but only within its own support: carried past it, its slope error
+                # grows (a short uncut run of an upper edge missed the tip's corner by 1-3 px)
+                q = intersect(good[0].abc, loose[0].abc) if loose else None
+                if q is not None and np.hypot(*(q - click)) <= MAX_CORNER_MOVE_PX and _within_support(loose[0], q):
+                    p, how = q, "loose"
+            limit = MAX_CORNER_MOVE_PX if how in ("intersection", "loose") else MAX_PROJECT_MOVE_PX
             if p is None or np.hypot(*(p - click)) > limit:
                 nxt[c], modes[c] = clicked[c], "click"
             else:
@@ -295,6 +320,10 @@ def refine_corners(
             continue
         if modes[c] == "projected":
             sigma[c] = CLICK_SIGMA_PX  # along the line the click's own error remains
+            continue
+        if modes[c] == "loose":  # the loose lines' scatter (they may be biased), not their rms / sqrt(n)
+            loose_rms = [f.rms for f in (fits[n] for n in LINE_OF[c]) if f is not None and not f.ok]
+            sigma[c] = round(float(np.sqrt(np.sum(np.square(loose_rms)))), 4)
             continue
         p = np.array(current[c])
         s2 = 0.0
