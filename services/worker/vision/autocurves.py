@@ -164,6 +164,7 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
+INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over WEAK_RUN_MM: below the review threshold
 END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
@@ -296,6 +297,12 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         # The longest stretch with a clear edge just inside the path: there the path may be a
         # wall's far edge and the face's edge the one inside it (the wall's predicted width off).
         inner = np.concatenate([t.inner for t in parts])
+        # a weak face edge against a wall shows in most columns, not all: gaps of a few columns
+        # (noise, a scratch) do not end its run
+        gap = INNER_GAP_COLS
+        if len(inner) > 2 * gap:
+            closed = np.convolve(inner.astype(float), np.ones(2 * gap + 1), mode="same") > 0
+            inner = ~(np.convolve((~closed).astype(float), np.ones(2 * gap + 1), mode="same") > 0)
         starts = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == 1)
         stops = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == -1)
         inner_mm = float(np.max(stops - starts, initial=0)) * float(np.median(np.diff(parts[0].x)))

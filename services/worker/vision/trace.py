@@ -43,6 +43,8 @@ STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
 SWITCH_PRICE = 15.0  # SNR units for the path's polarity to change (the background behind it)
 INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would lie (a narrow wall)
 INNER_SNR = 5.0  # ... and how clear an edge there must be to count
+OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
+INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -151,6 +153,7 @@ class EdgeSearch:
     out: float  # +1: beyond the face is +y
     split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
     A: np.ndarray | None = None  # (2K+1, C, R) |gradient| across a path of each slope
+    outline: tuple[float, ...] = ()  # y (mm) of the blade's own straight edges: not a wall's near edge
 
     def wall_edge(self, y: np.ndarray) -> np.ndarray:
         """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
@@ -212,10 +215,17 @@ class EdgeSearch:
         c = np.arange(len(rows))
         inward = int(-self.out)
         found = np.zeros(len(rows), bool)
-        for j in range(INNER_PX[0], INNER_PX[1] + 1):
+        # The wall the camera predicts under the path, in rows: if the path is that wall's far
+        # edge, the face's edge lies about one wall's width inside (the camera is rough: +-25 %).
+        wr = np.maximum(self.out * (self.wall[:, 1] - m * self.wall[:, 0]), 0.0) / d  # square raster: m is dy/dx
+        lo_j = np.where(wr >= INNER_PX[1], np.floor(wr * (1 - INNER_WALL_TOL)), INNER_PX[0])
+        hi_j = np.where(wr >= INNER_PX[1], np.ceil(wr * (1 + INNER_WALL_TOL)), INNER_PX[1])
+        for j in range(INNER_PX[0], int(max(INNER_PX[1], np.max(hi_j, initial=0))) + 1):
             r = rows + inward * j
-            ok = (r >= 1) & (r < R - 1)
+            ok = (r >= 1) & (r < R - 1) & (((j >= lo_j) & (j <= hi_j)) | (j <= INNER_PX[1]))
             r = np.clip(r, 1, R - 2)
+            for yo in self.outline:  # the blade's outer edge a wall's width inside is no wall's
+                ok &= np.abs(self.raster.y[r] - yo) > OUTLINE_CLEAR_PX / self.raster.ppm
             a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
             crest = (a1 >= a0) & (a1 >= a2) & self.raster.step[c, r]
             found |= ok & crest & (a1 / self.raster.noise >= INNER_SNR)
@@ -335,7 +345,9 @@ def edge_search(
             s[:, ~in_band] = -1e3
             S[pol][k] = s
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
-    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A)
+    # the blade's straight outer edges, except the one this curve is cut into
+    outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline)
 
 
 def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
