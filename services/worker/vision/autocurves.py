@@ -165,7 +165,8 @@ GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
-INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over WEAK_RUN_MM: below the review threshold
+INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
+INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
 END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
@@ -318,7 +319,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
                      * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
-                     * (INNER_EDGE_FACTOR if inner_mm >= WEAK_RUN_MM else 1.0))
+                     * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3), "polarity": [int(t.polarity) for t in parts],
