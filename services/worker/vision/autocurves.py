@@ -167,7 +167,7 @@ END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far 
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
 INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
-END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
+END_SPREAD_OK_PX = 2.5  # a curve's ends known to about this (px) score fully (over 4.2 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
 
@@ -234,6 +234,21 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     return out
 
 
+def _close(flags: np.ndarray, gap: int) -> np.ndarray:
+    """A boolean run with gaps of up to ``gap`` entries filled (a morphological closing)."""
+    if len(flags) <= 2 * gap:
+        return flags.astype(bool)
+    ker = np.ones(2 * gap + 1)
+    closed = np.convolve(flags.astype(float), ker, mode="same") > 0
+    return ~(np.convolve((~closed).astype(float), ker, mode="same") > 0)
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    """The length (entries) of the longest run of True."""
+    edges = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
+    return int(np.max(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1), initial=0))
+
+
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
                     smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
@@ -297,16 +312,10 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         mar = np.concatenate([t.margin for t in parts])
         # The longest stretch with a clear edge just inside the path: there the path may be a
         # wall's far edge and the face's edge the one inside it (the wall's predicted width off).
-        inner = np.concatenate([t.inner for t in parts])
         # a weak face edge against a wall shows in most columns, not all: gaps of a few columns
         # (noise, a scratch) do not end its run
-        gap = INNER_GAP_COLS
-        if len(inner) > 2 * gap:
-            closed = np.convolve(inner.astype(float), np.ones(2 * gap + 1), mode="same") > 0
-            inner = ~(np.convolve((~closed).astype(float), np.ones(2 * gap + 1), mode="same") > 0)
-        starts = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == 1)
-        stops = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == -1)
-        inner_mm = float(np.max(stops - starts, initial=0)) * float(np.median(np.diff(parts[0].x)))
+        step_mm = float(np.median(np.diff(parts[0].x)))
+        inner_mm = _longest_run(_close(np.concatenate([t.inner for t in parts]), INNER_GAP_COLS)) * step_mm
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))

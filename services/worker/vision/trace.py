@@ -45,6 +45,7 @@ INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would li
 INNER_SNR = 5.0  # ... and how clear an edge there must be to count
 OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
 INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
+NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -330,16 +331,20 @@ def edge_search(
         along = steep_ok & ras.step
         toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
         # The wall's far edge: its position follows from an estimated camera, so it is credited
-        # anywhere within a pixel or two of where it is expected.
-        far = np.minimum(a / ras.noise, SUPPORT_CAP)
-        far = np.maximum.reduce([np.roll(far, j, axis=1) for j in (-2, -1, 0, 1, 2)])
+        # anywhere within a pixel or two of where it is expected. Only its crest counts (its
+        # blurred flank would credit the far edge itself, a wall's width out, with its own
+        # strength), and it only confirms an edge the path is on: a path on the bare face, a
+        # wall's width inside the one edge there is, gets nothing from it.
+        far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
+        far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
         wall = Dy - m * Dx  # mm along y: where the wall's far edge lies
         visible = out * wall > WALL_MIN_PX / ppm
         bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
         for pol in (1.0, -1.0):
             # Where the wall shows, the face edge is against the wall, whose shade is anything.
             s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
-            s = np.minimum(s, SUPPORT_CAP) + bonus
+            s = np.minimum(s, SUPPORT_CAP)
+            s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
             if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
                 s[:, near_ward] = 0.0
             s[:, ~in_band] = -1e3

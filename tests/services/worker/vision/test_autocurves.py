@@ -119,3 +119,20 @@ def test_a_double_edge_keeps_each_curve_on_its_own_edge():
     image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
     found = trace_curves(to_gray(image), blank, syn.truth["corners_px"])
     assert np.all(found["lower"][0][:, 1] < blank.width / 2) and np.all(found["upper"][0][:, 1] > blank.width / 2)
+
+
+def test_a_tilted_double_edge_is_found_on_its_face_not_on_its_walls_far_edge():
+    # 17 degrees of tilt at 12 MP: the flanks facing the camera show their wall up to ~20 px
+    # wide, its far edge against the table the strongest edge there (0.6 mm off the face), the
+    # face's own edge faint against the wall. The far edge confirms a face edge; it does not
+    # make one, so the curves land on the face (the corners as clicked, sigma 1 px).
+    blank = BLANKS["DBL-A"]
+    syn = synthesize(blank, 3000301, (4000, 3000), tilt_deg=17.0)
+    image = cv2.imdecode(np.frombuffer(syn.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    better, rep = improve_annotations(image, Annotations(blank="DBL-A", corners=syn.annotations["corners"]),
+                                      blank, auto_curves=True)
+    corners = better.corners.model_dump()
+    x = np.asarray(syn.truth["x"])
+    dev = max(curve_deviation(corners, np.array(getattr(better.curves, n)), blank, x, np.asarray(syn.truth[n]))
+              for n in blank.cut.curves)
+    assert dev < 0.1, dev
