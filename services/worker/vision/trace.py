@@ -11,8 +11,10 @@ the best clearly different one says how ambiguous the photo is there.
 
 Three things the photo shows beside a face edge are handled by the model, not by luck:
 - the key's side wall (under tilt): its far edge lies outside the face by the wall's projected
-  width (``walls.wall_offsets``); a path is credited with the edge found one wall's width
-  outwards, so the face edge (face + wall's far edge) beats the wall's far edge (far edge + table);
+  width (``walls.wall_offsets``); a path on an edge of its own is credited with the crest of
+  the edge found one wall's width outwards, so the face edge (face + wall's far edge) beats the
+  wall's far edge (far edge + table), and a path on the bare face a wall's width inside the
+  only edge there gets nothing (the far edge confirms a face edge, it does not make one);
 - the warding grooves of the blank's profile draw straight lines along x on the face: a flat
   path on one of them is not credited (a cut's root cannot be told from a warding line there);
 - the blade's outer edges, and the other curve: the caller gives the band of y the curve can
