@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.worker.vision.edges import STEP_MONOTONE, apply_h, sample
+from services.worker.vision.edges import STEP_MONOTONE, apply_h
 from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec
 
@@ -121,8 +121,11 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     d = 1.0 / ppm
     xs = np.arange(x0, x1 + 1e-9, d)
     ys = np.arange(y0, y1 + 1e-9, d)
-    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (C, R, 2)
-    img = sample(gray, apply_h(H, grid)).astype(np.float32)
+    # raster pixel (j, i) is blade point (xs[j], ys[i]); one warp samples them all (bilinear,
+    # edge values outside, as edges.sample: the same interpolation without a per-point map)
+    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    img = cv2.warpPerspective(gray, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE).T.astype(np.float32)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
     gx = np.gradient(img, d, axis=0)
     gy = np.gradient(img, d, axis=1)
