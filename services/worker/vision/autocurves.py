@@ -202,6 +202,16 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
                                wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
                 for n in blank.cut.curves}
+    # The walls depend on the edge's slope, which a path's step (0 or 1 row per column on a
+    # flank of slope 0.6) does not give: traced once with the walls at the step, then again
+    # with them at each traced curve's own slope (a path on a wall's far edge has the face
+    # edge's slope too: the far edge is the face edge's translated copy).
+    first = _solve_all(searches, blank)
+    return _solve_all({n: es.at_slope(first[n].y) for n, es in searches.items()}, blank)
+
+
+def _solve_all(searches: dict, blank: BlankSpec) -> dict:
+    """``_trace_all``'s paths for prepared searches (name -> EdgeSearch)."""
     if blank.cut is not Cut.track:  # against the table, whose shade may change behind the key
         out = {n: es.solve_switching() for n, es in searches.items()}
         for n, t in out.items():

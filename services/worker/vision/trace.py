@@ -47,6 +47,7 @@ INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would li
 INNER_SNR = 5.0  # ... and how clear an edge there must be to count
 OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
 INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
+SLOPE_SMOOTH_MM = 0.3  # a traced curve's slope, for its walls, is averaged over this much x
 NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
@@ -160,6 +161,17 @@ class EdgeSearch:
     split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
     A: np.ndarray | None = None  # (2K+1, C, R) |gradient| across a path of each slope
     outline: tuple[float, ...] = ()  # y (mm) of the blade's own straight edges: not a wall's near edge
+    build: object = None  # slope (C,) or None -> (S, A): the supports rebuilt with the walls at that slope
+
+    def at_slope(self, y: np.ndarray) -> EdgeSearch:
+        """The same search with every column's wall at the slope of a traced curve y (C,) mm,
+        smoothed over ``SLOPE_SMOOTH_MM``, instead of at the path's step."""
+        n = max(1, int(round(SLOPE_SMOOTH_MM * self.raster.ppm)))
+        m = np.gradient(y, self.raster.x) if len(y) > 1 else np.zeros(len(y))
+        if len(m) > n:
+            m = np.convolve(np.pad(m, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
+        S, A = self.build(np.clip(m, -MAX_SLOPE, MAX_SLOPE))
+        return EdgeSearch(self.raster, self.shifts, S, self.wall, self.out, self.split, A, self.outline, self.build)
 
     def wall_edge(self, y: np.ndarray) -> np.ndarray:
         """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
@@ -320,44 +332,53 @@ def edge_search(
         near_ward |= np.abs(ras.y - yw) <= WARDING_PX / ppm
     K = int(np.floor(MAX_SLOPE + 1e-9))
     shifts = np.arange(-K, K + 1)
-    S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
-    A = np.empty((len(shifts), C, R), np.float32)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
-    for k, m in enumerate(shifts.astype(float)):
-        gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
-        a = np.abs(gn)
-        A[k] = a
-        # Only the crest of the gradient across the path supports it: capped support would
-        # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
-        crest = np.zeros_like(a, bool)
-        crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
-        # ... and only an edge running along the path: one crossing it at a slant (the floor's
-        # end at a groove's tip, a warding band meeting a flank) is not this curve.
-        along = steep_ok & ras.step
-        toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
-        # The wall's far edge: its position follows from an estimated camera, so it is credited
-        # anywhere within a pixel or two of where it is expected. Only its crest counts (its
-        # blurred flank would credit the far edge itself, a wall's width out, with its own
-        # strength), and it only confirms an edge the path is on: a path on the bare face, a
-        # wall's width inside the one edge there is, gets nothing from it.
-        far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
-        far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
-        wall = Dy - m * Dx  # mm along y: where the wall's far edge lies
-        visible = out * wall > WALL_MIN_PX / ppm
-        bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
-        for pol in (1.0, -1.0):
-            # Where the wall shows, the face edge is against the wall, whose shade is anything.
-            s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
-            s = np.minimum(s, SUPPORT_CAP)
-            s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
-            if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
-                s[:, near_ward] = 0.0
-            s[:, ~in_band] = -1e3
-            S[pol][k] = s
+
+    def build(slope: np.ndarray | None) -> tuple[dict, np.ndarray]:
+        """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
+        S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+        A = np.empty((len(shifts), C, R), np.float32)
+        for k, m in enumerate(shifts.astype(float)):
+            gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
+            a = np.abs(gn)
+            A[k] = a
+            # Only the crest of the gradient across the path supports it: capped support would
+            # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
+            crest = np.zeros_like(a, bool)
+            crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
+            # ... and only an edge running along the path: one crossing it at a slant (the floor's
+            # end at a groove's tip, a warding band meeting a flank) is not this curve.
+            along = steep_ok & ras.step
+            toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+            # The wall's far edge: its position follows from an estimated camera, so it is credited
+            # anywhere within a pixel or two of where it is expected. Only its crest counts (its
+            # blurred flank would credit the far edge itself, a wall's width out, with its own
+            # strength), and it only confirms an edge the path is on: a path on the bare face, a
+            # wall's width inside the one edge there is, gets nothing from it.
+            far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
+            far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
+            # mm along y where the wall's far edge lies, at the edge's slope: the path's step, or the
+            # traced curve's own smoothed slope (``slope``, a second pass: a flank of slope 0.6
+            # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
+            wall = Dy - (m if slope is None else slope) * Dx
+            visible = out * wall > WALL_MIN_PX / ppm
+            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+            for pol in (1.0, -1.0):
+                # Where the wall shows, the face edge is against the wall, whose shade is anything.
+                s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
+                s = np.minimum(s, SUPPORT_CAP)
+                s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
+                if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
+                    s[:, near_ward] = 0.0
+                s[:, ~in_band] = -1e3
+                S[pol][k] = s
+        return S, A
+
+    S, A = build(None)
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
     # the blade's straight outer edges, except the one this curve is cut into
     outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
-    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline)
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline, build)
 
 
 def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
