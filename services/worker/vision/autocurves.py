@@ -164,8 +164,10 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
-INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over WEAK_RUN_MM: below the review threshold
-END_SPREAD_OK_PX = 3.0  # a curve's ends known to about this (px) score fully (5 px: below the review threshold)
+INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
+INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
+INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
+END_SPREAD_OK_PX = 2.5  # a curve's ends known to about this (px) score fully (over 4.2 px: below the review threshold)
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
 
@@ -200,6 +202,16 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
                                wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
                 for n in blank.cut.curves}
+    # The walls depend on the edge's slope, which a path's step (0 or 1 row per column on a
+    # flank of slope 0.6) does not give: traced once with the walls at the step, then again
+    # with them at each traced curve's own slope (a path on a wall's far edge has the face
+    # edge's slope too: the far edge is the face edge's translated copy).
+    first = _solve_all(searches, blank)
+    return _solve_all({n: es.at_slope(first[n].y) for n, es in searches.items()}, blank)
+
+
+def _solve_all(searches: dict, blank: BlankSpec) -> dict:
+    """``_trace_all``'s paths for prepared searches (name -> EdgeSearch)."""
     if blank.cut is not Cut.track:  # against the table, whose shade may change behind the key
         out = {n: es.solve_switching() for n, es in searches.items()}
         for n, t in out.items():
@@ -230,6 +242,21 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     for n, t in out.items():
         t.inner = searches[n].inner_edge(t.y)
     return out
+
+
+def _close(flags: np.ndarray, gap: int) -> np.ndarray:
+    """A boolean run with gaps of up to ``gap`` entries filled (a morphological closing)."""
+    if len(flags) <= 2 * gap:
+        return flags.astype(bool)
+    ker = np.ones(2 * gap + 1)
+    closed = np.convolve(flags.astype(float), ker, mode="same") > 0
+    return ~(np.convolve((~closed).astype(float), ker, mode="same") > 0)
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    """The length (entries) of the longest run of True."""
+    edges = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
+    return int(np.max(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1), initial=0))
 
 
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
@@ -295,10 +322,10 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         mar = np.concatenate([t.margin for t in parts])
         # The longest stretch with a clear edge just inside the path: there the path may be a
         # wall's far edge and the face's edge the one inside it (the wall's predicted width off).
-        inner = np.concatenate([t.inner for t in parts])
-        starts = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == 1)
-        stops = np.flatnonzero(np.diff(np.concatenate([[0], inner.astype(int), [0]])) == -1)
-        inner_mm = float(np.max(stops - starts, initial=0)) * float(np.median(np.diff(parts[0].x)))
+        # a weak face edge against a wall shows in most columns, not all: gaps of a few columns
+        # (noise, a scratch) do not end its run
+        step_mm = float(np.median(np.diff(parts[0].x)))
+        inner_mm = _longest_run(_close(np.concatenate([t.inner for t in parts]), INNER_GAP_COLS)) * step_mm
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))
@@ -311,7 +338,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
                      * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
-                     * (INNER_EDGE_FACTOR if inner_mm >= WEAK_RUN_MM else 1.0))
+                     * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3), "polarity": [int(t.polarity) for t in parts],

@@ -11,8 +11,10 @@ the best clearly different one says how ambiguous the photo is there.
 
 Three things the photo shows beside a face edge are handled by the model, not by luck:
 - the key's side wall (under tilt): its far edge lies outside the face by the wall's projected
-  width (``walls.wall_offsets``); a path is credited with the edge found one wall's width
-  outwards, so the face edge (face + wall's far edge) beats the wall's far edge (far edge + table);
+  width (``walls.wall_offsets``); a path on an edge of its own is credited with the crest of
+  the edge found one wall's width outwards, so the face edge (face + wall's far edge) beats the
+  wall's far edge (far edge + table), and a path on the bare face a wall's width inside the
+  only edge there gets nothing (the far edge confirms a face edge, it does not make one);
 - the warding grooves of the blank's profile draw straight lines along x on the face: a flat
   path on one of them is not credited (a cut's root cannot be told from a warding line there);
 - the blade's outer edges, and the other curve: the caller gives the band of y the curve can
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.worker.vision.edges import STEP_MONOTONE, apply_h, sample
+from services.worker.vision.edges import STEP_MONOTONE, apply_h
 from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec
 
@@ -43,6 +45,10 @@ STEP_SPAN_PX = 3  # raster px either side at which a crest must look like a step
 SWITCH_PRICE = 15.0  # SNR units for the path's polarity to change (the background behind it)
 INNER_PX = (2, 4)  # raster rows inside a path where a wall's near edge would lie (a narrow wall)
 INNER_SNR = 5.0  # ... and how clear an edge there must be to count
+OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
+INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
+SLOPE_SMOOTH_MM = 0.3  # a traced curve's slope, for its walls, is averaged over this much x
+NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 
 
@@ -116,8 +122,11 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     d = 1.0 / ppm
     xs = np.arange(x0, x1 + 1e-9, d)
     ys = np.arange(y0, y1 + 1e-9, d)
-    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (C, R, 2)
-    img = sample(gray, apply_h(H, grid)).astype(np.float32)
+    # raster pixel (j, i) is blade point (xs[j], ys[i]); one warp samples them all (bilinear,
+    # edge values outside, as edges.sample: the same interpolation without a per-point map)
+    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    img = cv2.warpPerspective(gray, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE).T.astype(np.float32)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
     gx = np.gradient(img, d, axis=0)
     gy = np.gradient(img, d, axis=1)
@@ -151,6 +160,18 @@ class EdgeSearch:
     out: float  # +1: beyond the face is +y
     split: int | None = None  # first column beyond ``split_x`` (edge_search), or None
     A: np.ndarray | None = None  # (2K+1, C, R) |gradient| across a path of each slope
+    outline: tuple[float, ...] = ()  # y (mm) of the blade's own straight edges: not a wall's near edge
+    build: object = None  # slope (C,) or None -> (S, A): the supports rebuilt with the walls at that slope
+
+    def at_slope(self, y: np.ndarray) -> EdgeSearch:
+        """The same search with every column's wall at the slope of a traced curve y (C,) mm,
+        smoothed over ``SLOPE_SMOOTH_MM``, instead of at the path's step."""
+        n = max(1, int(round(SLOPE_SMOOTH_MM * self.raster.ppm)))
+        m = np.gradient(y, self.raster.x) if len(y) > 1 else np.zeros(len(y))
+        if len(m) > n:
+            m = np.convolve(np.pad(m, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
+        S, A = self.build(np.clip(m, -MAX_SLOPE, MAX_SLOPE))
+        return EdgeSearch(self.raster, self.shifts, S, self.wall, self.out, self.split, A, self.outline, self.build)
 
     def wall_edge(self, y: np.ndarray) -> np.ndarray:
         """(C,) mm: how far beyond a path y (C,) the visible wall below it ends (the path where hidden)."""
@@ -212,10 +233,17 @@ class EdgeSearch:
         c = np.arange(len(rows))
         inward = int(-self.out)
         found = np.zeros(len(rows), bool)
-        for j in range(INNER_PX[0], INNER_PX[1] + 1):
+        # The wall the camera predicts under the path, in rows: if the path is that wall's far
+        # edge, the face's edge lies about one wall's width inside (the camera is rough: +-25 %).
+        wr = np.maximum(self.out * (self.wall[:, 1] - m * self.wall[:, 0]), 0.0) / d  # square raster: m is dy/dx
+        lo_j = np.where(wr >= INNER_PX[1], np.floor(wr * (1 - INNER_WALL_TOL)), INNER_PX[0])
+        hi_j = np.where(wr >= INNER_PX[1], np.ceil(wr * (1 + INNER_WALL_TOL)), INNER_PX[1])
+        for j in range(INNER_PX[0], int(max(INNER_PX[1], np.max(hi_j, initial=0))) + 1):
             r = rows + inward * j
-            ok = (r >= 1) & (r < R - 1)
+            ok = (r >= 1) & (r < R - 1) & (((j >= lo_j) & (j <= hi_j)) | (j <= INNER_PX[1]))
             r = np.clip(r, 1, R - 2)
+            for yo in self.outline:  # the blade's outer edge a wall's width inside is no wall's
+                ok &= np.abs(self.raster.y[r] - yo) > OUTLINE_CLEAR_PX / self.raster.ppm
             a0, a1, a2 = self.A[k, c, r - 1], self.A[k, c, r], self.A[k, c, r + 1]
             crest = (a1 >= a0) & (a1 >= a2) & self.raster.step[c, r]
             found |= ok & crest & (a1 / self.raster.noise >= INNER_SNR)
@@ -304,38 +332,53 @@ def edge_search(
         near_ward |= np.abs(ras.y - yw) <= WARDING_PX / ppm
     K = int(np.floor(MAX_SLOPE + 1e-9))
     shifts = np.arange(-K, K + 1)
-    S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
-    A = np.empty((len(shifts), C, R), np.float32)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
-    for k, m in enumerate(shifts.astype(float)):
-        gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
-        a = np.abs(gn)
-        A[k] = a
-        # Only the crest of the gradient across the path supports it: capped support would
-        # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
-        crest = np.zeros_like(a, bool)
-        crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
-        # ... and only an edge running along the path: one crossing it at a slant (the floor's
-        # end at a groove's tip, a warding band meeting a flank) is not this curve.
-        along = steep_ok & ras.step
-        toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
-        # The wall's far edge: its position follows from an estimated camera, so it is credited
-        # anywhere within a pixel or two of where it is expected.
-        far = np.minimum(a / ras.noise, SUPPORT_CAP)
-        far = np.maximum.reduce([np.roll(far, j, axis=1) for j in (-2, -1, 0, 1, 2)])
-        wall = Dy - m * Dx  # mm along y: where the wall's far edge lies
-        visible = out * wall > WALL_MIN_PX / ppm
-        bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
-        for pol in (1.0, -1.0):
-            # Where the wall shows, the face edge is against the wall, whose shade is anything.
-            s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
-            s = np.minimum(s, SUPPORT_CAP) + bonus
-            if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
-                s[:, near_ward] = 0.0
-            s[:, ~in_band] = -1e3
-            S[pol][k] = s
+
+    def build(slope: np.ndarray | None) -> tuple[dict, np.ndarray]:
+        """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
+        S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+        A = np.empty((len(shifts), C, R), np.float32)
+        for k, m in enumerate(shifts.astype(float)):
+            gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
+            a = np.abs(gn)
+            A[k] = a
+            # Only the crest of the gradient across the path supports it: capped support would
+            # otherwise be a plateau as wide as the edge's blur, and the path could sit anywhere on it.
+            crest = np.zeros_like(a, bool)
+            crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
+            # ... and only an edge running along the path: one crossing it at a slant (the floor's
+            # end at a groove's tip, a warding band meeting a flank) is not this curve.
+            along = steep_ok & ras.step
+            toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+            # The wall's far edge: its position follows from an estimated camera, so it is credited
+            # anywhere within a pixel or two of where it is expected. Only its crest counts (its
+            # blurred flank would credit the far edge itself, a wall's width out, with its own
+            # strength), and it only confirms an edge the path is on: a path on the bare face, a
+            # wall's width inside the one edge there is, gets nothing from it.
+            far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
+            far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
+            # mm along y where the wall's far edge lies, at the edge's slope: the path's step, or the
+            # traced curve's own smoothed slope (``slope``, a second pass: a flank of slope 0.6
+            # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
+            wall = Dy - (m if slope is None else slope) * Dx
+            visible = out * wall > WALL_MIN_PX / ppm
+            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+            for pol in (1.0, -1.0):
+                # Where the wall shows, the face edge is against the wall, whose shade is anything.
+                s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
+                s = np.minimum(s, SUPPORT_CAP)
+                s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
+                if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
+                    s[:, near_ward] = 0.0
+                s[:, ~in_band] = -1e3
+                S[pol][k] = s
+        return S, A
+
+    S, A = build(None)
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
-    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A)
+    # the blade's straight outer edges, except the one this curve is cut into
+    outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
+    return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline, build)
 
 
 def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
