@@ -30,6 +30,7 @@ import numpy as np
 
 from services.worker.vision import bladefind
 from services.worker.vision import confidence as conf
+from services.worker.vision import keymask
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
@@ -41,6 +42,7 @@ VERIFY_TOP = 12  # coarse outlines rescored
 WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of the blade's width
 OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
 RANSAC_ITER = 120
+MAX_TURN_DEG = 10.0  # a boundary line found further than this from the outline's direction is another edge
 SHOULDER_REACH = 0.35  # of the handle's overhang: the straight part of a shoulder beside the blade
 FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the previous face
 WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
@@ -48,6 +50,7 @@ WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 de
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 3  # full-resolution refine_corners passes
+WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
 
@@ -108,9 +111,10 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
         fit = fit_line(pts, w, pid, tol=1.0, rng=rng, iterations=RANSAC_ITER)
         if fit is None:
             break
-        found.append(fit)
         near = np.abs(pts @ fit.abc[:2] + fit.abc[2]) < 3.0
         w = np.where(near, 0.0, w)
+        if abs(float(fit.abc[:2] @ u)) <= np.sin(np.radians(MAX_TURN_DEG)):
+            found.append(fit)  # a line turned far from the outline's is another edge (a groove's end)
     if not found:
         return _Edge(None, 0.0)
     best = found[0]
@@ -274,10 +278,14 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     tol = 0.05 * np.hypot(*(top.quad[1] - top.quad[0]))
     rival = max((h.score for h in fine[1:] if np.max(np.linalg.norm(h.quad - top.quad, axis=1)) > tol), default=0.0)
     margin = (top.score - rival) / max(abs(top.score), 1e-9)
+    top_quad = top.quad
+    edges = keymask.blade_edges(mid, top_quad, m)
+    if edges is not None and edges[2] >= WIDTH_CLEAR:
+        top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
     # the silhouette and the face pass on at most FINE_SIDE px: a line fit there is already
     # sub-pixel, and the last stage (refine_corners) polishes on the full photo
     fine_gray, f_fine = _reduce_gray(gray, FINE_SIDE)
-    quad_fine = _to_scale(top.quad, f_mid, f_fine)
+    quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)

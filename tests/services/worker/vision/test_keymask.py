@@ -1,0 +1,53 @@
+"""Key/table segmentation: the blade's long edges from its silhouette, not from a groove."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.worker.vision import keymask
+from services.worker.vision.bladefind import BladeModel
+from tests.services.worker.reconstruct.conftest import seeded_blanks
+
+
+def _drawn_key(rng, blank, px_mm=6.0, origin=(120.0, 140.0)):
+    """A top view: checked table, blade and handle in one metal colour, a dark groove along
+    the blade's middle; returns (image, true O, P, R, Q)."""
+    L, W = blank.length * px_mm, blank.width * px_mm
+    hl, hw = blank.handle.length * px_mm, blank.handle.width * px_mm
+    h, w = int(origin[1] + W + hw + 80), int(origin[0] + L + 120)
+    yy, xx = np.mgrid[:h, :w]
+    img = np.where(((xx // 23 + yy // 23) % 2)[..., None] == 0, (60, 40, 150), (40, 25, 90)).astype(np.float32)
+    x0, y0 = origin[0] + hl, origin[1] + (hw - W) / 2
+    metal = (170, 175, 180)
+    cv2.rectangle(img, (int(origin[0]), int(origin[1])), (int(x0), int(origin[1] + hw)), metal, -1)
+    cv2.rectangle(img, (int(x0), int(y0)), (int(x0 + L), int(y0 + W)), metal, -1)
+    cv2.rectangle(img, (int(x0 + 0.05 * L), int(y0 + 0.35 * W)), (int(x0 + 0.97 * L), int(y0 + 0.6 * W)), (45, 45, 50), -1)
+    img += rng.normal(0, 4, img.shape)
+    # a camera above the key sees O, P, R, Q turn this way (y down): lower edge at y0 + W
+    O, P, R, Q = (np.array(p, float) for p in ((x0, y0 + W), (x0 + L, y0 + W), (x0 + L, y0), (x0, y0)))
+    return np.clip(img, 0, 255).astype(np.uint8), np.array([O, P, R, Q])
+
+
+def test_an_outline_snapped_to_a_groove_gets_the_blades_silhouette_back():
+    blank = seeded_blanks()["TRK-A"]
+    img, truth = _drawn_key(np.random.default_rng(3), blank)
+    O, P, R, Q = truth
+    up = (Q - O) / np.linalg.norm(Q - O)
+    W = float(np.linalg.norm(Q - O))
+    snapped = np.array([O + 0.6 * W * up, P + 0.6 * W * up, R, Q])  # lower edge on the groove's wall
+    found = keymask.blade_edges(img, snapped, BladeModel(blank))
+    assert found is not None
+    b_low, b_up, clear = found
+    assert clear > 0.5
+    fixed = keymask.with_edges(snapped, b_low, b_up)
+    assert np.max(np.linalg.norm(fixed - truth, axis=1)) < 0.04 * W
+
+
+def test_with_edges_moves_each_corner_along_its_own_short_edge():
+    quad = np.array([[0.0, 10.0], [100.0, 12.0], [98.0, -20.0], [2.0, -18.0]])
+    out = keymask.with_edges(quad, 0.0, 14.0)
+    assert np.allclose(out[:2], quad[:2])
+    for lo, hi in ((0, 3), (1, 2)):  # Q stays on the line O-Q, R on P-R
+        d, e = quad[hi] - quad[lo], out[hi] - quad[lo]
+        assert abs(d[0] * e[1] - d[1] * e[0]) < 1e-6
