@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from services.worker.vision import bladefind
+from services.worker.vision import bladefind, camera_check
 from services.worker.vision import confidence as conf
 from services.worker.vision import keymask
 from services.worker.vision import refine as rf
@@ -65,6 +65,7 @@ class AutoCorners:
     coarse: dict[str, tuple[float, float]]
     modes: dict[str, str] = field(default_factory=dict)
     sigma_px: dict[str, float] = field(default_factory=dict)
+    camera: dict = field(default_factory=dict)  # the outline's implied aspect under the best camera
 
     def to_dict(self) -> dict:
         return {
@@ -74,6 +75,7 @@ class AutoCorners:
             "coarse": {n: [round(v, 2) for v in self.coarse[n]] for n in CORNER_NAMES},
             "modes": dict(self.modes),
             "sigma_px": {n: (None if not np.isfinite(s) else round(s, 4)) for n, s in self.sigma_px.items()},
+            "camera": {k: round(v, 4) for k, v in self.camera.items()},
         }
 
 
@@ -320,10 +322,17 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
     trust = float(np.clip(margin / MARGIN_FULL, 0, 1))
+    # reported, not trusted: whether the outline is the blank's rectangle under a centred camera
+    # (a cropped photo's principal point is off its centre, and the tests' own renderer draws
+    # views no centred camera makes, so it cannot veto a clear winner)
+    cam = camera_check.camera_fit(np.array([corners[n] for n in CORNER_NAMES], float), (gray.shape[1], gray.shape[0]),
+                                  blank.length / blank.width)
     confidence = {}
     for n in CORNER_NAMES:
         base = conf.corner_confidence(True, sigma[n]) if modes[n] == "intersection" else 0.3
         confidence[n] = float(base * trust)
     return AutoCorners(corners={n: (float(corners[n][0]), float(corners[n][1])) for n in CORNER_NAMES},
                        confidence=confidence, score=float(top.score), margin=float(margin), coarse=coarse,
-                       modes=dict(modes), sigma_px=dict(sigma))
+                       modes=dict(modes), sigma_px=dict(sigma),
+                       camera={} if cam is None else {"ratio": cam.ratio, "ratio_err": cam.ratio_err, "skew": cam.skew,
+                                                      "f": cam.f})

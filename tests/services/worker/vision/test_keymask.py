@@ -51,3 +51,28 @@ def test_with_edges_moves_each_corner_along_its_own_short_edge():
     for lo, hi in ((0, 3), (1, 2)):  # Q stays on the line O-Q, R on P-R
         d, e = quad[hi] - quad[lo], out[hi] - quad[lo]
         assert abs(d[0] * e[1] - d[1] * e[0]) < 1e-6
+
+
+def test_the_camera_check_knows_the_blanks_rectangle_from_a_narrower_one():
+    from services.worker.vision import camera_check
+    from services.worker.vision.edges import apply_h
+
+    # a pinhole camera 30 degrees off the table's normal, tilted about an axis 35 degrees from
+    # the blade (the general case: when the tilt's axis is along a side, the photo shows two
+    # sides parallel, and a longer lens explains a narrower rectangle too)
+    f, size = 3000.0, (4000, 3000)
+    K = np.array([[f, 0, 1999.5], [0, f, 1499.5], [0, 0, 1]])
+    a, b = np.radians(30), np.radians(35)
+    axis = np.array([np.cos(b), np.sin(b), 0.0])
+    R = cv2.Rodrigues(a * axis)[0]
+    t = np.array([-15.0, -4.0, 120.0])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], t])
+    rect = np.array([[0, 0], [30, 0], [30, 8], [0, 8]], float)
+    quad = apply_h(H, rect)
+    right = camera_check.camera_fit(quad, size, 30 / 8)
+    assert right.ratio_err < 0.005 and right.skew < 0.005
+    assert camera_check.camera_trust(right) > 0.9
+    narrow = quad.copy()  # the upper edge snapped to a groove 30 % inside the blade
+    narrow[2:] = quad[[1, 0]] + 0.7 * (quad[2:] - quad[[1, 0]])
+    wrong = camera_check.camera_fit(narrow, size, 30 / 8)
+    assert camera_check.camera_trust(wrong) < 0.1

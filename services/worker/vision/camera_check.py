@@ -1,0 +1,70 @@
+"""Is an outline O, P, R, Q a rectangle of the blank's proportions seen by a plausible camera?
+
+A quadrilateral in the photo fixes a plane homography H (unit square → photo px). For a pinhole
+camera with square pixels, its principal point near the photo's centre and focal length f, the
+columns g1, g2 of K(f)^-1 H are the rectangle's sides in camera space: they must be orthogonal,
+and |g1| / |g2| is the rectangle's length:width. So an outline is the blank's rectangle seen by
+some camera when, for a focal length a phone or camera has, its sides are square in space and
+its aspect is the blank's. (When the photo shows a pair of sides parallel, squareness holds for
+every f and only the aspect decides; f then matters, hence the range of real lenses.) A
+blade's outline whose width snapped to a groove or a face's inner edge, or that is some other
+object's, implies another aspect, or sides no camera sees as square: a check that no edge or
+colour term gives, since a wrong outline is usually made of real edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+F_RANGE = (0.4, 2.0)  # focal lengths of real lenses, of the photo's long side (ultra-wide .. 3x tele)
+F_STEPS = 40
+RATIO_TOL = 0.04  # |log| aspect error at which the trust falls to 1/e (a 3 px width error on ~75 px)
+SKEW_TOL = 0.02  # |cos| at which it falls to 1/e (the sides ~1 degree from square in space)
+
+
+@dataclass
+class CameraFit:
+    ratio: float  # implied length:width of the outline, under the best f
+    ratio_err: float  # |log(implied / blank's)| there
+    skew: float  # |cos| of the angle between the sides in camera space there (0: square)
+    f: float  # the focal length (of the photo's long side) that fits the blank best
+
+
+def camera_fit(quad: np.ndarray, size: tuple[int, int], ratio: float) -> CameraFit | None:
+    """The outline's aspect and squareness under the lens that fits ``ratio`` (the blank's
+    length:width) best; ``size`` (w, h) px; None if degenerate."""
+    src = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
+    try:
+        H = cv2.getPerspectiveTransform(src, np.float32(quad)).astype(float)
+    except cv2.error:
+        return None
+    if not np.all(np.isfinite(H)):
+        return None
+    cx, cy = (size[0] - 1) / 2, (size[1] - 1) / 2
+    side = float(max(size))
+    fs = np.geomspace(*F_RANGE, F_STEPS) * side
+    # K(f)^-1 H: rows 0 and 1 are (h - c h2) / f, row 2 is h2
+    h0, h1, h2 = H
+    best = None
+    for f in fs:
+        G = np.stack([(h0 - cx * h2) / f, (h1 - cy * h2) / f, h2])
+        g1, g2 = G[:, 0], G[:, 1]
+        n1, n2 = float(np.linalg.norm(g1)), float(np.linalg.norm(g2))
+        if n1 <= 0 or n2 <= 0:
+            continue
+        c = abs(float(g1 @ g2)) / (n1 * n2)
+        e = abs(float(np.log(n1 / n2 / ratio)))
+        cost = (e / RATIO_TOL) ** 2 + (c / SKEW_TOL) ** 2
+        if best is None or cost < best[0]:
+            best = (cost, CameraFit(ratio=n1 / n2, ratio_err=e, skew=c, f=f / side))
+    return None if best is None else best[1]
+
+
+def camera_trust(fit: CameraFit | None) -> float:
+    """0..1: how well the outline fits the blank under some camera (1: exactly)."""
+    if fit is None:
+        return 0.0
+    return float(np.exp(-(fit.ratio_err / RATIO_TOL) ** 2 - (fit.skew / SKEW_TOL) ** 2))
