@@ -1,6 +1,6 @@
 """Automatic corners: find the blade's O, P, R, Q in a photo from the blank alone.
 
-Three stages, coarse to fine, each on the resolution its question needs:
+Four stages, coarse to fine, each on the resolution its question needs:
 
 1. **Search** (``bladefind.search``, photo reduced to ``bladefind.WORK_SIDE`` px): blade
    outlines along the photo's long straight lines, scored exhaustively by the blank's
@@ -10,12 +10,17 @@ Three stages, coarse to fine, each on the resolution its question needs:
 2. **Rescore** (``bladefind.rescore``, ``MID_SIDE`` px): the best few outlines searched again
    pixel by pixel around themselves; the best one's lead over the best different one is the
    ``margin``.
-3. **Full resolution**: each boundary line (lower and upper edge, tip, the handle's proud
-   shoulder) is traced across its length and fitted as a straight line, keeping the outermost
-   strong one (inside its outline a key has straight edges too: a groove's walls, warding
-   grooves), so the outline lands on the key's silhouette; then, from the camera the outline
-   implies (``walls``), each line is re-traced over the predicted side wall keeping the face's
-   edge (``refine``'s line tracer), and ``refine_corners`` polishes.
+3. **Silhouette** (``keymask``, on the ``MID_SIDE`` photo): a GrabCut key/table segmentation
+   seeded by the best outline moves its long edges to where the key's material ends (an edge
+   snapped to a groove's wall comes back to the blade's own).
+4. **Fine** (photo reduced to at most ``FINE_SIDE`` px): each boundary line (lower and upper
+   edge, tip, the handle's proud shoulder) is traced across its length and fitted as a
+   straight line, keeping the outermost strong one (inside its outline a key has straight
+   edges too: a groove's walls, warding grooves), so the outline lands on the key's
+   silhouette; then, from the camera the outline implies (``walls``), each line is re-traced
+   over the predicted side wall keeping the face's edge (``refine``'s line tracer), and
+   ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
+   photo).
 
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
 sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted.
@@ -49,7 +54,7 @@ WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reac
 WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
-REFINE_PASSES = 3  # full-resolution refine_corners passes
+REFINE_PASSES = 3  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
 WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
@@ -284,8 +289,8 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     edges = keymask.blade_edges(mid, top_quad, m)
     if edges is not None and edges[2] >= WIDTH_CLEAR:
         top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
-    # the silhouette and the face pass on at most FINE_SIDE px: a line fit there is already
-    # sub-pixel, and the last stage (refine_corners) polishes on the full photo
+    # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
+    # already sub-pixel
     fine_gray, f_fine = _reduce_gray(gray, FINE_SIDE)
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
@@ -304,21 +309,16 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
-        full_passes = REFINE_PASSES
-        if f_fine < 1.0:  # converge on the reduced photo, then one pass on the full one
-            for _ in range(REFINE_PASSES - 1):
-                cr = rf.refine_corners(fine_gray, blank, face)
-                face = cr.corners
-                if max(cr.moved_px.values()) < 0.05 * f_fine:
-                    break
-            full_passes = 1
-        corners = _scale_corners(face, f_fine, 1.0)
-        for _ in range(full_passes):
-            cr = rf.refine_corners(gray, blank, corners)
-            moved = max(cr.moved_px.values())
-            corners, modes, sigma = cr.corners, cr.mode, cr.sigma_px
-            if moved < 0.05:
+        # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
+        # there, well inside the proposal's 3 px, and a person's or the pipeline's own
+        # refinement (``improve_annotations`` refines the proposal on the full photo) follows
+        for _ in range(REFINE_PASSES):
+            cr = rf.refine_corners(fine_gray, blank, face)
+            face, modes = cr.corners, cr.mode
+            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
+            if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
     trust = float(np.clip(margin / MARGIN_FULL, 0, 1))
