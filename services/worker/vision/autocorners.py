@@ -43,7 +43,7 @@ from shared.schemas.blank import BlankSpec
 
 CORNER_NAMES = rf.CORNER_NAMES
 MID_SIDE = 800  # longest side (px) of the photo the outlines are rescored on
-VERIFY_TOP = 12  # coarse outlines rescored
+VERIFY_TOP = 8  # coarse outlines rescored
 WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of the blade's width
 OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
 RANSAC_ITER = 120
@@ -56,6 +56,8 @@ WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges wit
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 3  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
 WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
+ASPECT_BAD = 0.08  # |log| aspect error of a square outline that no 3 px corner error makes (~8 % of the width)
+ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
 
@@ -322,11 +324,14 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
     trust = float(np.clip(margin / MARGIN_FULL, 0, 1))
-    # reported, not trusted: whether the outline is the blank's rectangle under a centred camera
-    # (a cropped photo's principal point is off its centre, and the tests' own renderer draws
-    # views no centred camera makes, so it cannot veto a clear winner)
+    # and, when a centred camera sees the outline's sides square (so it can measure its
+    # aspect), the aspect is the blank's: a width snapped to a face's inner edge is square but
+    # too narrow. (A view no centred camera makes, a cropped photo's or the tests' own
+    # renderer's, says nothing either way.)
     cam = camera_check.camera_fit(np.array([corners[n] for n in CORNER_NAMES], float), (gray.shape[1], gray.shape[0]),
                                   blank.length / blank.width)
+    if cam is not None and cam.skew < camera_check.SKEW_TOL and cam.ratio_err > ASPECT_BAD:
+        trust *= ASPECT_VETO
     confidence = {}
     for n in CORNER_NAMES:
         base = conf.corner_confidence(True, sigma[n]) if modes[n] == "intersection" else 0.3
