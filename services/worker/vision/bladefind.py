@@ -128,22 +128,30 @@ class _Strip:
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         g = cv2.warpAffine(gray, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         col = cv2.warpAffine(small, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        inside = cv2.warpAffine(np.ones_like(gray), M, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        inside = cv2.warpAffine(np.ones(gray.shape, np.uint8), M, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        ga = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-        gb = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-        aa, ab = np.abs(ga), np.abs(gb)
+        ga = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8.0)
+        gb = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8.0)
         # an edge running the model's way: across-gradient minus along-gradient, capped
-        eb = np.clip((ab - aa) / cap, 0, 1) * inside
-        ea = np.clip((aa - ab) / cap, 0, 1) * inside
+        d = cv2.absdiff(gb, 0.0) - cv2.absdiff(ga, 0.0)
+        d *= 1.0 / cap
+        eb, ea = np.clip(d, 0, 1), np.clip(-d, 0, 1)
+        if not inside.all():
+            out = inside == 0
+            eb[out] = 0
+            ea[out] = 0
         eb = cv2.dilate(eb, np.ones((3, 1), np.uint8))  # +-1 row
         ea = cv2.dilate(ea, np.ones((1, 3), np.uint8))  # +-1 column
         eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
-        self.cb = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(eb, axis=1)], axis=1)  # along rows
-        self.cbw = np.concatenate([np.zeros((eb.shape[0], 1)), np.cumsum(eb_wide, axis=1)], axis=1)
-        self.ca = np.concatenate([np.zeros((1, ea.shape[1])), np.cumsum(ea, axis=0)], axis=0)  # along columns
-        self.col = cv2.integral(col.astype(np.float64))  # (2B+2, A+1, 3)
-        self.colsq = cv2.integral(col.astype(np.float64) ** 2)
+        # cumulative sums from integral images (one pass each): along rows, along columns
+        ib = cv2.integral(eb, sdepth=cv2.CV_64F)
+        self.cb = ib[1:] - ib[:-1]  # (2B+1, A+1)
+        ibw = cv2.integral(eb_wide, sdepth=cv2.CV_64F)
+        self.cbw = ibw[1:] - ibw[:-1]
+        ia = cv2.integral(ea, sdepth=cv2.CV_64F)
+        self.ca = ia[:, 1:] - ia[:, :-1]  # (2B+2, A)
+        self.col = cv2.integral(col, sdepth=cv2.CV_64F)  # (2B+2, A+1, 3)
+        self.colsq = cv2.integral(col * col, sdepth=cv2.CV_64F)
 
     def line(self) -> np.ndarray:
         """(A + 1,) cumulative edge support along the line itself (row 0)."""
