@@ -33,9 +33,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from services.worker.vision import bladefind, camera_check
+from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
-from services.worker.vision import keymask
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
@@ -200,13 +199,13 @@ def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     return (quad + 0.5) / f_from * f_to - 0.5
 
 
-def _reduce_gray(gray: np.ndarray, side: int) -> tuple[np.ndarray, float]:
-    """(grey photo reduced to at most ``side`` px, factor reduced/original)."""
-    h, w = gray.shape
+def _reduce(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    """(photo reduced to at most ``side`` px, factor reduced/original)."""
+    h, w = image.shape[:2]
     f = min(1.0, side / max(h, w))
     if f >= 1.0:
-        return gray, 1.0
-    return cv2.resize(gray, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA), f
+        return image, 1.0
+    return cv2.resize(image, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA), f
 
 
 def _scale_corners(corners: dict, f_from: float, f_to: float) -> dict:
@@ -273,12 +272,17 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
 
     Raises ``ValueError`` when no straight edge long enough to be a blade is found at all.
     """
-    gray = to_gray(image)
-    small, f_small = bladefind.reduce(image)
+    # each reduction from the one above it (12 MP to 2000 px is an exact halving; one area
+    # resampling of the full photo per scale cost as much as the rest of a stage)
+    fine_img, f_fine = _reduce(image, FINE_SIDE)
+    fine_gray = to_gray(fine_img)
+    mid, f = bladefind.reduce(fine_img, MID_SIDE)
+    f_mid = f_fine * f
+    small, f = bladefind.reduce(mid, bladefind.WORK_SIDE)
+    f_small = f_mid * f
     hyps = bladefind.search(small, blank, top=VERIFY_TOP)
     if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
-    mid, f_mid = bladefind.reduce(image, MID_SIDE)
     m = bladefind.BladeModel(blank)
     rng = np.random.default_rng(0)
     ctx = bladefind.context(mid, blank)
@@ -293,7 +297,6 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
         top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
     # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
     # already sub-pixel
-    fine_gray, f_fine = _reduce_gray(gray, FINE_SIDE)
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
@@ -328,7 +331,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     # aspect), the aspect is the blank's: a width snapped to a face's inner edge is square but
     # too narrow. (A view no centred camera makes, a cropped photo's or the tests' own
     # renderer's, says nothing either way.)
-    cam = camera_check.camera_fit(np.array([corners[n] for n in CORNER_NAMES], float), (gray.shape[1], gray.shape[0]),
+    cam = camera_check.camera_fit(np.array([corners[n] for n in CORNER_NAMES], float), (image.shape[1], image.shape[0]),
                                   blank.length / blank.width)
     if cam is not None and cam.skew < camera_check.SKEW_TOL and cam.ratio_err > ASPECT_BAD:
         trust *= ASPECT_VETO

@@ -91,6 +91,7 @@ def blade_edges(image: np.ndarray, quad: np.ndarray, m: BladeModel) -> tuple[flo
     # still has one of the key's own edges on one side, so its middle is the key's material)
     mask[row(0.3 * w0):row(0.7 * w0), col(0.15 * L):col(0.85 * L)] = cv2.GC_FGD
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)  # GrabCut's colour mixtures start from k-means on OpenCV's shared RNG
     try:
         cv2.grabCut(strip, mask, None, bgd, fgd, ITERATIONS, cv2.GC_INIT_WITH_MASK)
     except cv2.error:

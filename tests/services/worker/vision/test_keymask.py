@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from services.worker.vision import keymask
 from services.worker.vision.bladefind import BladeModel
@@ -15,7 +16,7 @@ def _drawn_key(rng, blank, px_mm=6.0, origin=(120.0, 140.0)):
     the blade's middle; returns (image, true O, P, R, Q)."""
     L, W = blank.length * px_mm, blank.width * px_mm
     hl, hw = blank.handle.length * px_mm, blank.handle.width * px_mm
-    h, w = int(origin[1] + W + hw + 80), int(origin[0] + L + 120)
+    h, w = int(origin[1] + hw + 80), int(origin[0] + hl + L + 120)
     yy, xx = np.mgrid[:h, :w]
     img = np.where(((xx // 23 + yy // 23) % 2)[..., None] == 0, (60, 40, 150), (40, 25, 90)).astype(np.float32)
     x0, y0 = origin[0] + hl, origin[1] + (hw - W) / 2
@@ -29,13 +30,14 @@ def _drawn_key(rng, blank, px_mm=6.0, origin=(120.0, 140.0)):
     return np.clip(img, 0, 255).astype(np.uint8), np.array([O, P, R, Q])
 
 
-def test_an_outline_snapped_to_a_groove_gets_the_blades_silhouette_back():
+@pytest.mark.parametrize("inside", [0.6, 0.3])
+def test_an_outline_snapped_to_a_groove_gets_the_blades_silhouette_back(inside):
     blank = seeded_blanks()["TRK-A"]
     img, truth = _drawn_key(np.random.default_rng(3), blank)
     O, P, R, Q = truth
     up = (Q - O) / np.linalg.norm(Q - O)
     W = float(np.linalg.norm(Q - O))
-    snapped = np.array([O + 0.6 * W * up, P + 0.6 * W * up, R, Q])  # lower edge on the groove's wall
+    snapped = np.array([O + inside * W * up, P + inside * W * up, R, Q])  # the lower edge snapped inside the blade
     found = keymask.blade_edges(img, snapped, BladeModel(blank))
     assert found is not None
     b_low, b_up, clear = found
