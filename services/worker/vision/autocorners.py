@@ -23,7 +23,9 @@ Four stages, coarse to fine, each on the resolution its question needs:
    photo).
 
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
-sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted.
+sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted; halved
+when a centred camera sees the outline square but with another aspect than the blank's
+(``camera_check``; its fit is reported under ``camera``).
 """
 
 from __future__ import annotations
