@@ -275,7 +275,9 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     w0 = LN / m.ratio
     tip = s.col_mean(A1, 0.15 * w0, 0.75 * w0)
     pre = on - 0.6 * np.where(v1, past_tip, 0) - 0.6 * np.where(v0, into_handle, 0) + 0.8 * tip
-    order = np.argsort(-pre)[:PRUNE]
+    # the PRUNE best, in score order (a partial sort: the full one was a third of the pre-score)
+    order = np.argpartition(-pre, PRUNE - 1)[:PRUNE] if len(pre) > PRUNE else np.arange(len(pre))
+    order = order[np.argsort(-pre[order], kind="stable")]
     A0, A1, LN = A0[order], A1[order], LN[order]
     on, past_tip, into_handle = on[order], np.where(v1, past_tip, 0)[order], np.where(v0, into_handle, 0)[order]
     k = len(A0)
