@@ -1,6 +1,6 @@
 """Automatic corners: find the blade's O, P, R, Q in a photo from the blank alone.
 
-Three stages, coarse to fine, each on the resolution its question needs:
+Four stages, coarse to fine, each on the resolution its question needs:
 
 1. **Search** (``bladefind.search``, photo reduced to ``bladefind.WORK_SIDE`` px): blade
    outlines along the photo's long straight lines, scored exhaustively by the blank's
@@ -10,15 +10,22 @@ Three stages, coarse to fine, each on the resolution its question needs:
 2. **Rescore** (``bladefind.rescore``, ``MID_SIDE`` px): the best few outlines searched again
    pixel by pixel around themselves; the best one's lead over the best different one is the
    ``margin``.
-3. **Full resolution**: each boundary line (lower and upper edge, tip, the handle's proud
-   shoulder) is traced across its length and fitted as a straight line, keeping the outermost
-   strong one (inside its outline a key has straight edges too: a groove's walls, warding
-   grooves), so the outline lands on the key's silhouette; then, from the camera the outline
-   implies (``walls``), each line is re-traced over the predicted side wall keeping the face's
-   edge (``refine``'s line tracer), and ``refine_corners`` polishes.
+3. **Silhouette** (``keymask``, on the ``MID_SIDE`` photo): a GrabCut key/table segmentation
+   seeded by the best outline moves its long edges to where the key's material ends (an edge
+   snapped to a groove's wall comes back to the blade's own).
+4. **Fine** (photo reduced to at most ``FINE_SIDE`` px): each boundary line (lower and upper
+   edge, tip, the handle's proud shoulder) is traced across its length and fitted as a
+   straight line, keeping the outermost strong one (inside its outline a key has straight
+   edges too: a groove's walls, warding grooves), so the outline lands on the key's
+   silhouette; then, from the camera the outline implies (``walls``), each line is re-traced
+   over the predicted side wall keeping the face's edge (``refine``'s line tracer), and
+   ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
+   photo).
 
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
-sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted.
+sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted; halved
+when a centred camera sees the outline square but with another aspect than the blank's
+(``camera_check``; its fit is reported under ``camera``).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from services.worker.vision import bladefind
+from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
@@ -37,17 +44,21 @@ from shared.schemas.blank import BlankSpec
 
 CORNER_NAMES = rf.CORNER_NAMES
 MID_SIDE = 800  # longest side (px) of the photo the outlines are rescored on
-VERIFY_TOP = 12  # coarse outlines rescored
+VERIFY_TOP = 8  # coarse outlines rescored
 WIDE_SEARCH = (0.2, 0.05)  # half-range of the full-resolution line search, of the blade's width
 OUTER_LINES = 3  # straight edges sought near each boundary line (the outermost strong one is kept)
-RANSAC_ITER = 120
+RANSAC_ITER = 60
+MAX_TURN_DEG = 10.0  # a boundary line found further than this from the outline's direction is another edge
 SHOULDER_REACH = 0.35  # of the handle's overhang: the straight part of a shoulder beside the blade
 FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the previous face
 WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
 WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
-REFINE_PASSES = 3  # full-resolution refine_corners passes
+REFINE_PASSES = 1  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
+WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
+ASPECT_BAD = 0.08  # |log| aspect error of a square outline that no 3 px corner error makes (~8 % of the width)
+ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 
 
@@ -62,6 +73,7 @@ class AutoCorners:
     coarse: dict[str, tuple[float, float]]
     modes: dict[str, str] = field(default_factory=dict)
     sigma_px: dict[str, float] = field(default_factory=dict)
+    camera: dict = field(default_factory=dict)  # the outline's implied aspect under the best camera
 
     def to_dict(self) -> dict:
         return {
@@ -71,6 +83,7 @@ class AutoCorners:
             "coarse": {n: [round(v, 2) for v in self.coarse[n]] for n in CORNER_NAMES},
             "modes": dict(self.modes),
             "sigma_px": {n: (None if not np.isfinite(s) else round(s, 4)) for n, s in self.sigma_px.items()},
+            "camera": {k: round(v, 4) for k, v in self.camera.items()},
         }
 
 
@@ -108,9 +121,10 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
         fit = fit_line(pts, w, pid, tol=1.0, rng=rng, iterations=RANSAC_ITER)
         if fit is None:
             break
-        found.append(fit)
         near = np.abs(pts @ fit.abc[:2] + fit.abc[2]) < 3.0
         w = np.where(near, 0.0, w)
+        if abs(float(fit.abc[:2] @ u)) <= np.sin(np.radians(MAX_TURN_DEG)):
+            found.append(fit)  # a line turned far from the outline's is another edge (a groove's end)
     if not found:
         return _Edge(None, 0.0)
     best = found[0]
@@ -187,13 +201,13 @@ def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     return (quad + 0.5) / f_from * f_to - 0.5
 
 
-def _reduce_gray(gray: np.ndarray, side: int) -> tuple[np.ndarray, float]:
-    """(grey photo reduced to at most ``side`` px, factor reduced/original)."""
-    h, w = gray.shape
+def _reduce(image: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    """(photo reduced to at most ``side`` px, factor reduced/original)."""
+    h, w = image.shape[:2]
     f = min(1.0, side / max(h, w))
     if f >= 1.0:
-        return gray, 1.0
-    return cv2.resize(gray, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA), f
+        return image, 1.0
+    return cv2.resize(image, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA), f
 
 
 def _scale_corners(corners: dict, f_from: float, f_to: float) -> dict:
@@ -260,12 +274,17 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
 
     Raises ``ValueError`` when no straight edge long enough to be a blade is found at all.
     """
-    gray = to_gray(image)
-    small, f_small = bladefind.reduce(image)
+    # each reduction from the one above it (12 MP to 2000 px is an exact halving; one area
+    # resampling of the full photo per scale cost as much as the rest of a stage)
+    fine_img, f_fine = _reduce(image, FINE_SIDE)
+    fine_gray = to_gray(fine_img)
+    mid, f = bladefind.reduce(fine_img, MID_SIDE)
+    f_mid = f_fine * f
+    small, f = bladefind.reduce(mid, bladefind.WORK_SIDE)
+    f_small = f_mid * f
     hyps = bladefind.search(small, blank, top=VERIFY_TOP)
     if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
-    mid, f_mid = bladefind.reduce(image, MID_SIDE)
     m = bladefind.BladeModel(blank)
     rng = np.random.default_rng(0)
     ctx = bladefind.context(mid, blank)
@@ -274,10 +293,13 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     tol = 0.05 * np.hypot(*(top.quad[1] - top.quad[0]))
     rival = max((h.score for h in fine[1:] if np.max(np.linalg.norm(h.quad - top.quad, axis=1)) > tol), default=0.0)
     margin = (top.score - rival) / max(abs(top.score), 1e-9)
-    # the silhouette and the face pass on at most FINE_SIDE px: a line fit there is already
-    # sub-pixel, and the last stage (refine_corners) polishes on the full photo
-    fine_gray, f_fine = _reduce_gray(gray, FINE_SIDE)
-    quad_fine = _to_scale(top.quad, f_mid, f_fine)
+    top_quad = top.quad
+    edges = keymask.blade_edges(mid, top_quad, m)
+    if edges is not None and edges[2] >= WIDTH_CLEAR:
+        top_quad = keymask.with_edges(top_quad, edges[0], edges[1], widen_only=True)
+    # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
+    # already sub-pixel
+    quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)
@@ -294,28 +316,33 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
-        full_passes = REFINE_PASSES
-        if f_fine < 1.0:  # converge on the reduced photo, then one pass on the full one
-            for _ in range(REFINE_PASSES - 1):
-                cr = rf.refine_corners(fine_gray, blank, face)
-                face = cr.corners
-                if max(cr.moved_px.values()) < 0.05 * f_fine:
-                    break
-            full_passes = 1
-        corners = _scale_corners(face, f_fine, 1.0)
-        for _ in range(full_passes):
-            cr = rf.refine_corners(gray, blank, corners)
-            moved = max(cr.moved_px.values())
-            corners, modes, sigma = cr.corners, cr.mode, cr.sigma_px
-            if moved < 0.05:
+        # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
+        # there, well inside the proposal's 3 px, and a person's or the pipeline's own
+        # refinement (``improve_annotations`` refines the proposal on the full photo) follows
+        for _ in range(REFINE_PASSES):
+            cr = rf.refine_corners(fine_gray, blank, face)
+            face, modes = cr.corners, cr.mode
+            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
+            if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
     trust = float(np.clip(margin / MARGIN_FULL, 0, 1))
+    # and, when a centred camera sees the outline's sides square (so it can measure its
+    # aspect), the aspect is the blank's: a width snapped to a face's inner edge is square but
+    # too narrow. (A view no centred camera makes, a cropped photo's or the tests' own
+    # renderer's, says nothing either way.)
+    cam = camera_check.camera_fit(np.array([corners[n] for n in CORNER_NAMES], float), (image.shape[1], image.shape[0]),
+                                  blank.length / blank.width)
+    if cam is not None and cam.skew < camera_check.SKEW_TOL and cam.ratio_err > ASPECT_BAD:
+        trust *= ASPECT_VETO
     confidence = {}
     for n in CORNER_NAMES:
         base = conf.corner_confidence(True, sigma[n]) if modes[n] == "intersection" else 0.3
         confidence[n] = float(base * trust)
     return AutoCorners(corners={n: (float(corners[n][0]), float(corners[n][1])) for n in CORNER_NAMES},
                        confidence=confidence, score=float(top.score), margin=float(margin), coarse=coarse,
-                       modes=dict(modes), sigma_px=dict(sigma))
+                       modes=dict(modes), sigma_px=dict(sigma),
+                       camera={} if cam is None else {"ratio": cam.ratio, "ratio_err": cam.ratio_err, "skew": cam.skew,
+                                                      "f": cam.f})
