@@ -296,7 +296,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     top_quad = top.quad
     edges = keymask.blade_edges(mid, top_quad, m)
     if edges is not None and edges[2] >= WIDTH_CLEAR:
-        top_quad = keymask.with_edges(top_quad, edges[0], edges[1], widen_only=True)
+        top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
     # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
     # already sub-pixel
     quad_fine = _to_scale(top_quad, f_mid, f_fine)

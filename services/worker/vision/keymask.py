@@ -124,13 +124,9 @@ def blade_edges(image: np.ndarray, quad: np.ndarray, m: BladeModel) -> tuple[flo
     return float(b_low), float(b_up), c
 
 
-def with_edges(quad: np.ndarray, b_low: float, b_up: float, widen_only: bool = False) -> np.ndarray:
+def with_edges(quad: np.ndarray, b_low: float, b_up: float) -> np.ndarray:
     """The outline with its long edges moved to offsets ``b_low``, ``b_up`` across O→P (px),
-    each corner along its own short edge (so the shoulder and tip lines keep their directions).
-
-    ``widen_only``: an edge only moves outwards (an outline's edge snaps to edges *inside* the
-    blade, a groove's or a face's inner edge; a dark part of the key, a bitting band in shade,
-    can look like the table and would pull a right edge inwards)."""
+    each corner along its own short edge (so the shoulder and tip lines keep their directions)."""
     O, P, R, Q = quad
     _, _, n, _, _ = _frame(quad)
     out = quad.copy()
@@ -138,7 +134,6 @@ def with_edges(quad: np.ndarray, b_low: float, b_up: float, widen_only: bool = F
         d = quad[hi_i] - quad[lo_i]
         k = float(d @ n)
         e = d / k if k > 1e-6 else n
-        lo, up = (min(b_low, 0.0), max(b_up, k)) if widen_only else (b_low, b_up)
-        out[lo_i] = quad[lo_i] + lo * e
-        out[hi_i] = quad[lo_i] + up * e
+        out[lo_i] = quad[lo_i] + b_low * e
+        out[hi_i] = quad[lo_i] + b_up * e
     return out
