@@ -167,7 +167,11 @@ END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far 
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
 INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
-END_SPREAD_OK_PX = 2.5  # a curve's ends known to about this (px) score fully (over 4.2 px: below the review threshold)
+# A curve's ends known to about this (px) score fully; from 3.3 px apart (less with any other doubt)
+# they score below the review threshold: an end is then off by about the spread as often as not (own
+# validation set + development seeds: unflagged ends outside the bounds had spreads of 3.2-3.9 px and
+# were 2.6-3.5 px off; curves within the bounds, 3.2 px at most)
+END_SPREAD_OK_PX = 2.0
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 
 
