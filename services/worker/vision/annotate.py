@@ -143,7 +143,10 @@ def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: Bl
     return round(float(d.max() * px_per_mm(H, blank)), 2)
 
 
-TRACE_AGREE_PX = 4.5  # a traced curve and its snap farther apart than this: one is off by > 2 px
+# a traced curve and its snap farther apart than this: one of them is off by over 1.75 px, most of the
+# ~2.2 px a curve may be off (own validation set + development seeds: curves outside the bounds parted
+# by 3.8-4.2 px unflagged; unflagged curves within them by 3.1 px at most)
+TRACE_AGREE_PX = 3.5
 
 
 def _on_blade(edge_mm: np.ndarray, blank: BlankSpec) -> np.ndarray:
