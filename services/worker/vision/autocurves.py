@@ -167,6 +167,12 @@ END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far 
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
 INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
+# Where the two passes (walls at the path's step, then at the traced curve's slope) put the path over
+# PASSES_APART_PX apart for PASSES_APART_MM, the path's place rests on the walls' model, which the
+# camera from four corners knows only roughly: below the review threshold (two own validation sets +
+# development seeds, 184 uncoded photos: 2 of the 5 curves outside the bounds not flagged otherwise
+# part so, over 0.35-0.9 mm; 3 of 35 photos within the bounds and not flagged otherwise)
+PASSES_APART_PX, PASSES_APART_MM, PASSES_APART_FACTOR = 1.0, 0.35, 0.5
 # A curve's ends known to about this (px) score fully; from 3.3 px apart (less with any other doubt)
 # they score below the review threshold: an end is then off by about the spread as often as not (own
 # validation set + development seeds: unflagged ends outside the bounds had spreads of 3.2-3.9 px and
@@ -211,7 +217,10 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     # with them at each traced curve's own slope (a path on a wall's far edge has the face
     # edge's slope too: the far edge is the face edge's translated copy).
     first = _solve_all(searches, blank)
-    return _solve_all({n: es.at_slope(first[n].y) for n, es in searches.items()}, blank)
+    second = _solve_all({n: es.at_slope(first[n].y) for n, es in searches.items()}, blank)
+    for n, t in second.items():
+        t.first_pass = first[n].y
+    return second
 
 
 def _solve_all(searches: dict, blank: BlankSpec) -> dict:
@@ -330,6 +339,9 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         # (noise, a scratch) do not end its run
         step_mm = float(np.median(np.diff(parts[0].x)))
         inner_mm = _longest_run(_close(np.concatenate([t.inner for t in parts]), INNER_GAP_COLS)) * step_mm
+        apart = np.concatenate([np.abs(t.y - t.first_pass) if t.first_pass is not None else np.zeros(len(t.y))
+                                for t in parts]) * ppm > PASSES_APART_PX
+        apart_mm = _longest_run(_close(apart, INNER_GAP_COLS)) * step_mm
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))
@@ -342,10 +354,12 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         conf = float(np.clip(margin / TRACE_MARGIN_FULL, 0, 1) * np.clip(support / (0.5 * TRACE_CAP), 0, 1)
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
                      * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
-                     * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0))
+                     * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0)
+                     * (PASSES_APART_FACTOR if apart_mm >= PASSES_APART_MM else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
-            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3), "polarity": [int(t.polarity) for t in parts],
+            "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3),
+            "passes_apart_mm": round(apart_mm, 3), "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:

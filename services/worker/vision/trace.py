@@ -69,6 +69,7 @@ class Trace:
     polarity: float
     score: float
     inner: np.ndarray | None = None  # (n,) bool: ``EdgeSearch.inner_edge`` along the path
+    first_pass: np.ndarray | None = None  # (n,) mm: y of the first pass's path (walls at the step), if two
 
 
 def warding_lines(blank: BlankSpec) -> np.ndarray:

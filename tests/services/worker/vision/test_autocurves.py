@@ -136,3 +136,49 @@ def test_a_tilted_double_edge_is_found_on_its_face_not_on_its_walls_far_edge():
     dev = max(curve_deviation(corners, np.array(getattr(better.curves, n)), blank, x, np.asarray(syn.truth[n]))
               for n in blank.cut.curves)
     assert dev < 0.1, dev
+
+
+def _fabricated_traces(monkeypatch, first_shift_px, bend_px: float = 0.0, blank: str = "DBL-A"):
+    """trace_curves on a flat photo with _trace_all replaced: every curve a straight path of full
+    support and margin, the first pass ``first_shift_px`` (C,) -> px away from it, the last
+    1 mm before the tip's end zone bent by ``bend_px`` (a parabola)."""
+    from services.worker.vision import autocurves
+    from services.worker.vision.trace import Trace
+
+    blank = BLANKS[blank]
+    corners = {"O": (100.0, 100.0), "P": (100.0 + 20 * blank.length, 100.0),
+               "R": (100.0 + 20 * blank.length, 100.0 + 20 * blank.width), "Q": (100.0, 100.0 + 20 * blank.width)}
+
+    def fake(gray, H, ppm, blank, x_range, split):
+        x = np.arange(x_range[0], x_range[1], 1.0 / ppm)
+        out = {}
+        for n in blank.cut.curves:
+            y = np.full(len(x), 0.7 * blank.width if n == "upper" else 0.3 * blank.width)
+            y = y + bend_px / ppm * np.clip((x - (x[-1] - 1.0)) / 1.0, 0, None) ** 2
+            t = Trace(x, y, np.full(len(x), 10.0), np.full(len(x), 20.0), 1.0, 10.0 * len(x),
+                      inner=np.zeros(len(x), bool))
+            t.first_pass = y + first_shift_px(x) / ppm
+            out[n] = t
+        return out
+
+    monkeypatch.setattr(autocurves, "_trace_all", fake)
+    return trace_curves(np.zeros((900, 1400), np.float32), blank, corners)
+
+
+def test_two_passes_apart_over_a_stretch_put_a_curve_below_the_review_threshold(monkeypatch):
+    agree = _fabricated_traces(monkeypatch, lambda x: np.full(len(x), 0.5))
+    assert all(meta["confidence"] >= LOW and meta["passes_apart_mm"] == 0 for _, meta in agree.values())
+    # 1.5 px apart over 0.5 mm: where the path lies rests on the walls' model there
+    apart = _fabricated_traces(monkeypatch, lambda x: np.where(np.abs(x - 10.0) < 0.25, 1.5, 0.0))
+    assert all(meta["confidence"] < LOW and meta["passes_apart_mm"] >= 0.45 for _, meta in apart.values())
+    # a lone column apart is noise, not a stretch
+    lone = _fabricated_traces(monkeypatch, lambda x: np.where(np.abs(x - 10.0) < 0.03, 3.0, 0.0))
+    assert all(meta["confidence"] >= LOW for _, meta in lone.values())
+
+
+def test_ends_the_photo_cannot_pin_to_3_5_px_score_below_the_review_threshold(monkeypatch):
+    # a track's ends follow the parabola; where it parts from the line by 3.3 px or more, they are unsure
+    gentle = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=4.0, blank="TRK-A")
+    assert all(meta["end_spread_px"] < 2.0 and meta["confidence"] >= LOW for _, meta in gentle.values())
+    bent = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=9.0, blank="TRK-A")  # ~3.8 px
+    assert all(3.4 < meta["end_spread_px"] < 4.2 and meta["confidence"] < LOW for _, meta in bent.values())
