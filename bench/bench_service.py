@@ -4,7 +4,7 @@
    errors, jobs recorded, submission latency; meanwhile pollers time ``GET /api/jobs/{id}``
    (median and p95).
 2. Pipeline throughput (reconstruct + slice of 1600×1200 synthetic photos) with 1 and 2 worker
-   processes: 24 jobs are queued first, then the workers start; jobs per minute from the first
+   processes: 60 jobs are queued first, then the workers start; jobs per minute from the first
    stage a worker started to the last job ``ready`` (the jobs' own timestamps).
    Target: 2 workers ≥ 1.7× one, on 2 cores, for jobs an operator submitted confirmed (none
    waits for a person); a submitter's jobs held for review, confirmed by the poller, alongside.
@@ -46,7 +46,9 @@ from tests.harness import (  # noqa: E402
 REDIS = "redis://127.0.0.1:6379"
 SUBMISSIONS = 200
 POLLERS = 4
-PIPELINE_JOBS = 24
+# Enough jobs that two workers' span is over ~10 s: the workers' start and the last job's tail
+# are fixed costs, and a job is ~0.3 s of work since the vision step got faster (24 jobs gave 5 s).
+PIPELINE_JOBS = 60
 PHOTO_MB = 2.0
 
 
