@@ -115,7 +115,7 @@ def cmd_tokens_revoke(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from services.worker.celery_app import make_celery
+    from services.worker.celery_app import make_celery, prepare_broker
     from shared.db import open_database
 
     if args.concurrency < 1:
@@ -123,6 +123,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     settings = get_settings()
     open_database(settings).engine.dispose()  # migrate once, before the pool forks
     app = make_celery(settings)
+    prepare_broker(app)  # an embedded broker's queue, before the consumer declares it again
     hostname = args.hostname or f"keyprint-{os.getpid()}@{socket.gethostname()}"
     argv = [
         "worker", "--pool=prefork", f"--concurrency={args.concurrency}", f"--loglevel={args.loglevel}",
@@ -283,6 +284,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
+        from services.worker.celery_app import make_celery, prepare_broker
+
+        prepare_broker(make_celery(settings))  # the queue exists before the workers and the API race for it
         for i in range(args.workers):
             children.append(Child(f"worker-{i + 1}", [PY, "-m", "services.cli", "worker",
                                                       "--hostname", f"serve-{i + 1}@%h"], env))

@@ -12,6 +12,7 @@ the *sender's* settings (the API's) decide them.
 from __future__ import annotations
 
 import logging
+import time
 
 from celery import Celery
 from celery.signals import worker_process_init
@@ -107,6 +108,30 @@ def make_celery(settings: Settings) -> Celery:
     worker_process_init.connect(open_database_in_child, weak=False)
     app.conf.include = ["services.worker.tasks"]
     return app
+
+
+def prepare_broker(app: Celery, attempts: int = 10) -> None:
+    """Make sure the task queue exists on an embedded (SQLAlchemy) broker before workers start.
+
+    kombu's SQLAlchemy transport creates a queue's row by read-then-insert under a lock that only
+    spans one process, so a worker and the API declaring it at once can fail on its unique name
+    (the worker then exits before consuming anything). Declaring it first, retrying that race,
+    leaves nothing to race for. Other brokers need nothing here.
+    """
+    settings: Settings = app.keyprint_settings
+    if not settings.resolved_broker_url.startswith("sqla+"):
+        return
+    from sqlalchemy.exc import IntegrityError
+
+    for attempt in range(attempts):
+        try:
+            with app.connection_for_write() as conn:
+                conn.default_channel.queue_declare(queue=settings.celery_queue)
+            return
+        except IntegrityError:  # another process created it meanwhile: it exists now
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.05 * (attempt + 1))
 
 
 def enqueue_pipeline(app: Celery, job_id: str, first: str = "reconstruct") -> None:

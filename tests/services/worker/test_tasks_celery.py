@@ -208,3 +208,36 @@ def test_limits_that_cannot_work_are_refused(sqlite_settings):
 
     with pytest.raises(UserError, match="task_soft_time_limit_s .* must be below task_time_limit_s"):
         make_celery(sqlite_settings.model_copy(update={"task_soft_time_limit_s": 60, "task_time_limit_s": 1}))
+
+
+def test_processes_preparing_the_embedded_broker_at_once_all_succeed(sqlite_settings):
+    """kombu's SQLAlchemy transport creates its queue row by read-then-insert under a lock of one
+    process: a worker and the API declaring it together failed on its unique name and the worker
+    exited (``keyprint serve``'s demo then waited for ever). ``prepare_broker`` survives the race."""
+    import sqlite3
+
+    from services.worker.celery_app import make_celery, prepare_broker
+
+    go = sqlite_settings.data_dir / "go"
+    code = (
+        "import sys, time, pathlib\n"
+        f"sys.path.insert(0, {str(REPO)!r})\n"
+        "from services.worker.celery_app import make_celery, prepare_broker\n"
+        "from shared.config import Settings\n"
+        f"app = make_celery(Settings(data_dir={str(sqlite_settings.data_dir)!r}))\n"
+        f"while not pathlib.Path({str(go)!r}).exists(): time.sleep(0.001)\n"
+        "prepare_broker(app)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("KEYPRINT_")}
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stderr=subprocess.PIPE, text=True)
+             for _ in range(6)]
+    time.sleep(3.0)  # all imported and waiting
+    go.touch()
+    for p in procs:
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err[-2000:]
+    prepare_broker(make_celery(sqlite_settings))  # and again: idempotent
+    broker_db = sqlite_settings.resolved_broker_url.split("sqlite:///", 1)[1]
+    with sqlite3.connect(broker_db) as db:
+        names = [r[0] for r in db.execute("SELECT name FROM kombu_queue")]
+    assert names == [sqlite_settings.celery_queue]
