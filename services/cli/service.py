@@ -165,7 +165,7 @@ class Child:
     """A subprocess in its own process group whose output is relayed with a ``[name]`` prefix."""
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str], *, first_line: bool = False):
-        self.name = name
+        self.name, self.argv, self.env = name, argv, env
         self.kind = argv[3]  # "worker" | "simulate-printer" | "printer-daemon"
         self.kind = {"simulate-printer": "sim", "printer-daemon": "daemon"}.get(self.kind, self.kind)
         self.reported = False
@@ -256,6 +256,9 @@ def serve_tokens(settings: Settings) -> dict[str, str]:
     return out
 
 
+MAX_RESTARTS, RESTART_WINDOW_S = 5, 60.0  # a worker that keeps dying stops serve instead of looping
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from services.api.app import create_app
 
@@ -278,6 +281,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     url = f"http://{args.host}:{args.port}"
     children: list[Child] = []
     server = api = None
+    failed = False  # the workers kept dying: serve stops with an error
 
     def on_sigterm(*_a) -> None:  # noqa: ANN002
         raise KeyboardInterrupt  # the same orderly stop as Ctrl-C, wherever startup is
@@ -308,12 +312,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"operator token:  {tokens['operator']}", flush=True)
         print(f"submitter token: {tokens['submitter']}", flush=True)
         print(f"tokens also in {tokens_file}; data in {settings.data_dir}; Ctrl-C stops everything", flush=True)
+        restarts: list[float] = []
         while api.is_alive():
-            for c in children:
+            for i, c in enumerate(children):
                 code = c.proc.poll()
-                if code is not None and not c.reported:
-                    c.reported = True
-                    print(f"[serve] {c.name} exited with code {code}", flush=True)
+                if code is None or c.reported:
+                    continue
+                c.reported = True
+                print(f"[serve] {c.name} exited with code {code}", flush=True)
+                if c.kind == "worker":  # without a worker every job would wait in submitted
+                    now = time.monotonic()
+                    restarts = [t for t in restarts if now - t < RESTART_WINDOW_S] + [now]
+                    if len(restarts) > MAX_RESTARTS:
+                        print(f"[serve] workers exited {len(restarts)} times within {RESTART_WINDOW_S:g} s; "
+                              "stopping (see the log above)", flush=True)
+                        failed = True
+                        raise KeyboardInterrupt
+                    print(f"[serve] restarting {c.name}", flush=True)
+                    children[i] = Child(c.name, c.argv, c.env)
             api.join(timeout=0.5)
     except KeyboardInterrupt:
         print("[serve] stopping: printer daemons, simulators, workers, then the API", flush=True)
@@ -337,7 +353,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             log.info("stopped the API in %.1f s", time.monotonic() - t0)
         signal.signal(signal.SIGTERM, previous)
         print("[serve] stopped", flush=True)
-    return 0
+    return 1 if failed else 0
 
 
 def _wait_listening(host: str, port: int, server, timeout: float = 30.0) -> None:  # noqa: ANN001

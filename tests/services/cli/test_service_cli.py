@@ -86,6 +86,14 @@ def test_serve_runs_api_worker_and_a_simulated_printer_and_stops_them_all(cli_en
         assert printers[0]["name"] == "sim-1" and printers[0]["state"] == "operational"
         kids = children_of(proc.pid)
         assert len(kids) == 3  # worker, simulator, daemon
+        # a worker that dies is started again: without one every job would wait in submitted
+        (dead,) = [k for k in kids if " worker " in open(f"/proc/{k}/cmdline").read().replace("\0", " ")]
+        os.killpg(dead, signal.SIGKILL)
+        while time.monotonic() < deadline and "[serve] restarting worker-1" not in (tmp_path / "serve.log").read_text():
+            time.sleep(0.2)
+        assert "[serve] worker-1 exited with code -9" in (tmp_path / "serve.log").read_text()
+        kids = children_of(proc.pid)
+        assert dead not in kids and len(kids) == 3
     finally:
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(60)
