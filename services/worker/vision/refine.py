@@ -68,6 +68,10 @@ SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flan
 FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
 MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
 CLEAR_SNR = 5.0  # ... and one whose edge is fainter than this on average
+TRUST_SHARE = 0.6  # a segment whose fitted line explains fewer of its profiles than this ...
+TRUST_RMS_PX = 0.5  # ... or explains them this loosely (two edges mixed) may not move a vertex ...
+UNTRUSTED_MOVE_PX = CURVE_CLICK_SIGMA_PX  # ... further from its click than the clicks' prior sigma
+TRUST_MIN_PROFILES = 5  # a segment with fewer profiles than this cannot be judged either way
 BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
 
 
@@ -549,6 +553,7 @@ def snap_polyline(
         pts, _ = densify(np.asarray(poly_mm, float), CURVE_STEP_PX / ppm)
         return pts, np.ones(len(pts), bool), np.zeros(len(pts)), 0.0
     vv = _hold_unsupported(v, vv, seg, par, nrm, np.isfinite(resid), inside)
+    vv = _limit_untrusted(v, vv, seg, resid, inside, ppm)
     vv = _extend_ends(vv, length)
     # support per segment: the share of its profiles with an edge on the fitted line
     hit = np.isfinite(resid)
@@ -600,6 +605,34 @@ def _hold_unsupported(v, vv, seg, par, nrm, hit, inside):
             if abs(at_vertex) > abs(at_data):  # only ever hold back, never push further
                 out[j] = vv[j] + (at_data - at_vertex) * n
     return out
+
+
+def _limit_untrusted(v, vv, seg, resid, inside, ppm):
+    """Vertices next to a segment whose evidence is weak or self-contradictory, moved at most
+    ``UNTRUSTED_MOVE_PX`` from their clicks.
+
+    Such a segment (at least ``TRUST_MIN_PROFILES`` profiles, some with an edge, but under
+    ``TRUST_SHARE`` of them on its line or their residuals over ``TRUST_RMS_PX`` rms: a face edge
+    mixed with a wall or shadow edge) still pulls its vertices as hard as a clean one, since a
+    handful of profiles outweighs the clicks' prior; a move beyond the prior's sigma is then as
+    likely the wrong edge as a bad click (development photos: 1.8-2.8 px moves the wrong way at
+    such vertices were the worst points of the curves that ended worse than their clicks)."""
+    nseg = len(v) - 1
+    hit = np.isfinite(resid)
+    tot = np.bincount(seg, weights=inside.astype(float), minlength=nseg)
+    cnt = np.bincount(seg, weights=hit.astype(float), minlength=nseg)
+    ss = np.bincount(seg, weights=np.where(hit, np.nan_to_num(resid) ** 2, 0.0), minlength=nseg)
+    rms = np.sqrt(ss / np.maximum(cnt, 1))
+    share = cnt / np.maximum(tot, 1)
+    # a segment without any evidence is _hold_unsupported's: its vertex follows the other segment's data
+    untrusted = (tot >= TRUST_MIN_PROFILES) & (cnt > 0) & ((share < TRUST_SHARE) | (rms > TRUST_RMS_PX))
+    near = np.zeros(len(v), bool)
+    near[:-1] |= untrusted
+    near[1:] |= untrusted
+    d = vv - v
+    move = np.hypot(d[:, 0], d[:, 1]) * ppm
+    scale = np.where(near & (move > UNTRUSTED_MOVE_PX), UNTRUSTED_MOVE_PX / np.maximum(move, 1e-12), 1.0)
+    return v + d * scale[:, None]
 
 
 def _fill_nan(v: np.ndarray) -> np.ndarray:

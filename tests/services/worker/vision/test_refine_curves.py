@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from services.worker.vision.refine import (
+    UNTRUSTED_MOVE_PX,
     _hold_unsupported,
+    _limit_untrusted,
     _solve_banded,
     _vertices,
     refine_corners,
@@ -114,3 +116,23 @@ def test_a_vertex_beside_an_unseen_segment_is_not_extrapolated():
     # with evidence on both sides nothing changes
     kept = _hold_unsupported(v, v + d, seg, par, nrm, np.ones(6, bool), np.ones(6, bool))
     assert np.allclose(kept, v + d)
+
+
+def test_a_vertex_beside_a_contradictory_segment_moves_at_most_a_click():
+    """Three vertices, 1 px per mm, 10 profiles per segment. The first segment's profiles agree
+    (residuals 0.1 px); the second's scatter by 0.8 px rms (two edges mixed): the vertices it
+    touches move at most ``UNTRUSTED_MOVE_PX`` from their clicks, the first vertex freely; with
+    a clean second segment nothing is limited, and a segment that saw nothing is left alone."""
+    v = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    d = np.array([[0.0, 2.0], [0.0, 3.0], [0.0, -2.5]])
+    seg = np.repeat([0, 1], 10)
+    inside = np.ones(20, bool)
+    resid = np.concatenate([np.full(10, 0.1), np.tile([0.8, -0.8], 5)])
+    out = _limit_untrusted(v, v + d, seg, resid, inside, 1.0)
+    assert np.allclose(out[0], v[0] + d[0])
+    assert np.allclose(np.hypot(*(out[1:] - v[1:]).T), UNTRUSTED_MOVE_PX)
+    assert np.allclose(np.sign(out[1:, 1]), np.sign(d[1:, 1]))  # limited, not turned back
+    clean = _limit_untrusted(v, v + d, seg, np.full(20, 0.1), inside, 1.0)
+    assert np.allclose(clean, v + d)
+    unseen = _limit_untrusted(v, v + d, seg, np.where(seg == 1, np.nan, 0.1), inside, 1.0)
+    assert np.allclose(unseen, v + d)
