@@ -347,13 +347,19 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
     path = tmp_path / "kw1.jpg"
     path.write_bytes(synthesize(kw1, 3, (1600, 1200)).jpeg)
     log = ConsoleLog()
-    ctx = browser.new_context(viewport=VIEWPORT)
-    page = ctx.new_page()
-    log.watch(page)
-    sign_in(page, server["url"], server["tokens"]["submitter"])
-    page.click("a.nav-link[href='/new']")
-    page.set_input_files("#photo-input", str(path))
-    page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
+
+    def new_job_page(role: str):  # noqa: ANN202
+        """A browser signed in as ``role`` on the new-job page, the photo loaded."""
+        ctx = browser.new_context(viewport=VIEWPORT)
+        page = ctx.new_page()
+        log.watch(page)
+        sign_in(page, server["url"], server["tokens"][role])
+        page.click("a.nav-link[href='/new']")
+        page.set_input_files("#photo-input", str(path))
+        page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
+        return ctx, page
+
+    ctx, page = new_job_page("submitter")
 
     # a blade too narrow to search: the curves cannot be found automatically, and the API says so
     page.select_option("#blank-select", NARROW_TRACK["name"])
@@ -406,13 +412,7 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
     ctx.close()
 
     # an operator vouches for a job at submission: however unsure Keyprint is, it is not held
-    ctx = browser.new_context(viewport=VIEWPORT)
-    page = ctx.new_page()
-    log.watch(page)
-    sign_in(page, server["url"], server["tokens"]["operator"])
-    page.click("a.nav-link[href='/new']")
-    page.set_input_files("#photo-input", str(path))
-    page.wait_for_function("window.keyprintAnnotator && window.keyprintAnnotator.W === 1600")
+    ctx, page = new_job_page("operator")
     page.select_option("#blank-select", "KW1")
     page.check("#auto-marks")
     page.check("#confirmed-marks")
