@@ -113,22 +113,23 @@ def make_celery(settings: Settings) -> Celery:
 def prepare_broker(app: Celery, attempts: int = 10) -> None:
     """Make sure the task queue exists on an embedded (SQLAlchemy) broker before workers start.
 
-    kombu's SQLAlchemy transport creates a queue's row by read-then-insert under a lock that only
-    spans one process, so a worker and the API declaring it at once can fail on its unique name
-    (the worker then exits before consuming anything). Declaring it first, retrying that race,
-    leaves nothing to race for. Other brokers need nothing here.
+    kombu's SQLAlchemy transport creates its tables, then a queue's row by read-then-insert,
+    under a lock that only spans one process, so a worker and the API starting at once can fail
+    ("table kombu_queue already exists", or on the queue's unique name) and the worker exits
+    before consuming anything. Declaring it first, retrying those races (the loser finds the
+    tables and the row made), leaves nothing to race for. Other brokers need nothing here.
     """
     settings: Settings = app.keyprint_settings
     if not settings.resolved_broker_url.startswith("sqla+"):
         return
-    from sqlalchemy.exc import IntegrityError
+    from sqlalchemy.exc import IntegrityError, OperationalError
 
     for attempt in range(attempts):
         try:
             with app.connection_for_write() as conn:
                 conn.default_channel.queue_declare(queue=settings.celery_queue)
             return
-        except IntegrityError:  # another process created it meanwhile: it exists now
+        except (IntegrityError, OperationalError):  # another process made the tables or the row meanwhile
             if attempt == attempts - 1:
                 raise
             time.sleep(0.05 * (attempt + 1))

@@ -211,9 +211,10 @@ def test_limits_that_cannot_work_are_refused(sqlite_settings):
 
 
 def test_processes_preparing_the_embedded_broker_at_once_all_succeed(sqlite_settings):
-    """kombu's SQLAlchemy transport creates its queue row by read-then-insert under a lock of one
-    process: a worker and the API declaring it together failed on its unique name and the worker
-    exited (``keyprint serve``'s demo then waited for ever). ``prepare_broker`` survives the race."""
+    """kombu's SQLAlchemy transport creates its tables and its queue row under a lock of one
+    process: a worker and the API starting together failed ("table kombu_queue already exists",
+    or on the queue's unique name) and the worker exited (``keyprint serve``'s demo then waited
+    for ever). ``prepare_broker`` survives both races."""
     import sqlite3
 
     from services.worker.celery_app import make_celery, prepare_broker
