@@ -6,12 +6,12 @@ share out the cores; the command line uses two threads where the C code releases
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 
 
 class InlineExecutor(Executor):
-    """``submit`` and ``map`` run at once, in order, on the calling thread."""
+    """``submit`` runs at once on the calling thread (so ``Executor.map`` runs in order)."""
 
     def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
         done: Future = Future()
@@ -20,9 +20,6 @@ class InlineExecutor(Executor):
         except BaseException as e:  # noqa: BLE001 - handed to the caller through the future
             done.set_exception(e)
         return done
-
-    def map(self, fn: Callable, *iterables: Iterable, timeout=None, chunksize=1) -> Iterator:  # noqa: ANN001, ARG002
-        return iter([fn(*args) for args in zip(*iterables, strict=False)])
 
 
 def executor(threads: int, name: str) -> Executor:
