@@ -348,3 +348,82 @@ def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
     if abs(p[2]) < 1e-9 * max(1.0, np.abs(p[:2]).max()):
         return None
     return p[:2] / p[2]
+
+
+def blur_sigma(gray: np.ndarray, H: np.ndarray, base: np.ndarray, normal: np.ndarray, half_range: float,
+               step: float, ppm: float) -> float:
+    """The photo's blur (Gaussian sigma, photo px) near these profiles, from their clearest steps.
+
+    A step of contrast D blurred with sigma s has a peak gradient of D / (s sqrt(2 pi)); walls
+    and shadows beside an edge only ever broaden it, so the sharper quarter of the profiles'
+    main edges is taken. NaN when too few profiles show a step.
+    """
+    t, prof, g, noise = gradient_profiles(gray, H, base, normal, half_range, step, smooth=0.0)
+    m = prof.shape[1]
+    j = np.argmax(np.abs(g), axis=1)
+    reach = max(2, int(round(3.0 / (step * ppm))))  # 3 px either side: past the blurred ramp
+    rows = np.arange(len(prof))
+    lo, hi = np.clip(j - reach, 0, m - 1), np.clip(j + reach, 0, m - 1)
+    contrast = np.abs(prof[rows, hi] - prof[rows, lo])
+    peak = np.abs(g[rows, j]) / ppm  # grey levels per photo px
+    ok = (peak > 8 * noise / ppm) & (j > reach) & (j < m - 1 - reach)
+    if ok.sum() < 8:
+        return float("nan")
+    s = contrast[ok] / (peak[ok] * np.sqrt(2 * np.pi))
+    return float(np.percentile(s, 25))
+
+
+def banded_step_edges(
+    gray: np.ndarray, H: np.ndarray, base: np.ndarray, normal: np.ndarray, half_range: float, step: float,
+    face: float, band_px: np.ndarray, sigma_px: float, ppm: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The face edge on each profile as a blurred two-step model: face level, then a band (a side
+    wall seen under tilt) of ``band_px`` (n,) photo px outside it, then the table, convolved with
+    the photo's Gaussian blur ``sigma_px``.
+
+    Where a wall of a few px merges with the face edge in the blur there is often no gradient
+    peak at the face edge at all (one broad peak lies between it and the wall's far edge); the
+    model puts the face edge where the whole blurred staircase says it is. The three levels are
+    fitted per profile and position (linear least squares) in a window around the staircase; the
+    position is the best on a quarter-step grid, refined by a parabola. Returns the face edge's
+    offset (n,) mm along the normal (NaN at the window's rim) and the fit's residual rms (n,)
+    in grey levels.
+    """
+    t = np.arange(-half_range, half_range + step / 2, step)
+    pts = base[:, None, :] + t[None, :, None] * normal[:, None, :]
+    prof = sample(gray, apply_h(H, pts)).astype(np.float64)  # (n, m)
+    u = -face * t * ppm  # photo px outward from the face (m,)
+    w = np.maximum(np.asarray(band_px, float), 0.0)[:, None, None]  # (n, 1, 1)
+    e = np.arange(u.min() + 1.0, u.max() - 1.0 + 1e-9, 0.25)  # candidate face-edge positions, px
+    s = max(float(sigma_px), 0.3)
+    from scipy.special import ndtr
+
+    uu = u[None, None, :]
+    ee = e[None, :, None]
+    inner = ndtr((ee - uu) / s)  # (1, E, m): share of the face
+    outer = ndtr((ee + w - uu) / s)  # (n, E, m): share of face + band
+    b_face, b_band, b_table = inner, outer - inner, 1.0 - outer
+    win = (np.abs(uu - (ee + w / 2)) <= w / 2 + 3 * s + 1.0).astype(float)  # (n, E, m)
+    B = [np.broadcast_to(b, win.shape) for b in (b_face, b_band, b_table)]
+    P = prof[:, None, :]
+    M = np.empty(win.shape[:2] + (3, 3))
+    r = np.empty(win.shape[:2] + (3,))
+    for a in range(3):
+        r[..., a] = (win * B[a] * P).sum(-1)
+        for b in range(a, 3):
+            M[..., a, b] = M[..., b, a] = (win * B[a] * B[b]).sum(-1)
+    M += 1e-6 * np.eye(3)
+    lev = np.linalg.solve(M, r[..., None])[..., 0]  # (n, E, 3)
+    fit = sum(lev[..., a:a + 1] * B[a] for a in range(3))
+    cnt = win.sum(-1)
+    sse = (win * (P - fit) ** 2).sum(-1) / np.maximum(cnt - 3, 1)  # (n, E)
+    k = np.argmin(sse, axis=1)
+    rows = np.arange(len(prof))
+    kk = np.clip(k, 1, len(e) - 2)
+    y0, y1, y2 = sse[rows, kk - 1], sse[rows, kk], sse[rows, kk + 1]
+    den = y0 - 2 * y1 + y2
+    frac = np.clip(np.where(den > 1e-12, 0.5 * (y0 - y2) / np.where(den > 1e-12, den, 1.0), 0.0), -0.5, 0.5)
+    epx = e[kk] + frac * 0.25
+    off = -face * epx / ppm  # back to mm along the normal
+    off = np.where((k > 0) & (k < len(e) - 1), off, np.nan)
+    return off, np.sqrt(sse[rows, k])

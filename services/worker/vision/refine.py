@@ -26,6 +26,8 @@ from services.worker.vision.edges import (
     SATURATED,
     LineFit,
     apply_h,
+    banded_step_edges,
+    blur_sigma,
     find_edges,
     fit_line,
     gradient_profiles,
@@ -72,6 +74,8 @@ TRUST_SHARE = 0.6  # a segment whose fitted line explains fewer of its profiles 
 TRUST_RMS_PX = 0.5  # ... or explains them this loosely (two edges mixed) may not move a vertex ...
 UNTRUSTED_MOVE_PX = CURVE_CLICK_SIGMA_PX  # ... further from its click than the clicks' prior sigma
 TRUST_MIN_PROFILES = 5  # a segment with fewer profiles than this cannot be judged either way
+MERGED_WALL_PX = 6.0  # a visible wall up to this wide merges with the face edge in the blur: fit both
+AGREE_PX = 1.0  # a gradient peak this close to the modelled face edge marks the same edge
 BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
 
 
@@ -534,6 +538,7 @@ def snap_polyline(
     if len(v) < 2:
         return v, np.ones(len(v), bool), np.zeros(len(v)), 0.0
     vv = v.copy()
+    sigma = None
     for _ in range(CURVE_PASSES):  # the second pass searches along the corrected segments' normals
         base, nrm, seg, par = _segment_samples(vv, CURVE_STEP_PX / ppm, KINK_CLEAR_PX / ppm)
         inside = base[:, 0] >= END_MM
@@ -546,7 +551,23 @@ def snap_polyline(
         usable = (snr >= FACE_SNR) & np.isfinite(off) & inside[:, None]
         usable &= np.abs(np.nan_to_num(off, nan=np.inf)) <= (search_px - 1.5) / ppm  # not the window's rim
         if size is not None and wall_depth > 0:
-            usable &= _not_wall(off, wall_offsets(H, size, wall_depth, base, nrm), face, ppm)
+            wall = wall_offsets(H, size, wall_depth, base, nrm)
+            usable &= _not_wall(off, wall, face, ppm)
+            band = -face * wall * ppm  # px the wall shows outside the face
+            merged = (band >= WALL_MIN_PX) & (band <= MERGED_WALL_PX) & inside
+            if merged.any():
+                if sigma is None:
+                    sigma = blur_sigma(gray, H, base[inside], nrm[inside], search_px / ppm, 0.5 / ppm, ppm)
+                mo = np.full(len(base), np.nan)
+                if np.isfinite(sigma):
+                    mo[merged], _ = banded_step_edges(gray, H, base[merged], nrm[merged], search_px / ppm, 0.5 / ppm,
+                                                      face, band[merged], sigma, ppm)
+                ok = np.isfinite(mo) & (np.abs(mo) <= (search_px - 1.5) / ppm)
+                # where a gradient peak already marks the modelled edge, the peak is the sharper measure
+                ok &= ~(usable & (np.abs(np.nan_to_num(off, nan=np.inf) - mo[:, None]) * ppm <= AGREE_PX)).any(axis=1)
+                off = np.column_stack([off, mo])
+                snr = np.column_stack([snr, np.where(ok, np.nanmax(np.where(usable, snr, np.nan), axis=1, initial=0.0), 0.0)])
+                usable = np.column_stack([usable, ok & (snr[:, -1] >= FACE_SNR)])
         corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v)
         vv = vv + corr
     if not np.isfinite(resid).any():  # nothing to go by: the clicks as they were
