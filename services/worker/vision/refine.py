@@ -44,6 +44,8 @@ FAINT_LINES = ("tip",)  # the short end that often barely stands out; the long e
 FAINT_LINE_Z = 12.0  # a boundary found only by summing its profiles must stand this far out
 FAINT_MAX_RMS_PX = 1.0  # ... its profiles' own peaks scatter about it at most this much
 FAINT_MIN_SNR = 2.1  # ... and it is at least this many noise levels above the background
+UNCUT_PX = 3.0  # a bitted edge is uncut where its clicked curve stays this close to it (three clicks sigma)
+RUN_MIN_MM = 1.0  # an uncut run at least this long; shorter is the crest between two cuts
 TIP_MARGIN_MM = 0.4  # the tip's profiles keep this far from where a curve meets it
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
@@ -158,8 +160,13 @@ def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tupl
     return np.column_stack([np.zeros_like(ys), ys]), np.array([1.0, 0.0]), 2 * (reach - 0.3)
 
 
-def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None) -> tuple[LineFit | None, float | None]:
-    """Fit one boundary line; also returns the gradient noise measured (for the next pass)."""
+def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=None, runs=None) -> tuple[LineFit | None, float | None]:
+    """Fit one boundary line; also returns the gradient noise measured (for the next pass).
+
+    ``tip_face``: where the face reaches the tip (see ``line_profiles``); ``runs``: the (x0, x1)
+    mm bands where a bitted long edge is uncut (from its clicked curve): elsewhere its profiles
+    see a shallow cut's root, which can pull a line carried from a short run to the tip.
+    The whole edge's profiles are still read (the gradient's noise is measured over them)."""
     ds = 2.0 / ppm  # a profile every 2 px
     base, nrm, expected = line_profiles(blank, name, ds, tip_face)
     if len(base) < 4:
@@ -169,6 +176,8 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     normals = np.tile(nrm, (len(base), 1))
     wall = wall_offsets(H, (gray.shape[1], gray.shape[0]), blank.thickness, base, normals)
     keep = _not_wall(hits.offset, wall, FACE_SIDE[name], ppm)
+    if runs:
+        keep &= np.any([(base[:, 0] >= a) & (base[:, 0] <= b) for a, b in runs], axis=0)[:, None]
     hits.strength = np.where(keep, hits.strength, 0.0)
     off, st = hits.facemost(FACE_SIDE[name], WEAK_SNR * hits.noise)
     n = len(off)
@@ -271,6 +280,24 @@ def _tip_face(blank: BlankSpec, H: np.ndarray, curves: dict | None) -> list[tupl
     return [(a, b) for a, b in bands if b - a > m]
 
 
+def _uncut_runs(blank: BlankSpec, H: np.ndarray, curves: dict | None, name: str, ppm: float) -> list[tuple[float, float]] | None:
+    """The (x0, x1) mm bands where the long edge ``name`` is not cut, from the clicked curve that
+    bits it (px): where that curve stays within ``UNCUT_PX`` (three clicks' sigma) of the edge.
+    None for an edge without bitting, or without curves (the whole edge is searched)."""
+    bitted = {Cut.edge: ("upper",), Cut.double_edge: ("lower", "upper")}.get(blank.cut, ())
+    if name not in bitted or not curves or curves.get(name) is None or len(curves[name]) < 2:
+        return None
+    mm = apply_h(np.linalg.inv(H), np.asarray(curves[name], float))
+    mm = mm[np.argsort(mm[:, 0])]
+    xs = np.arange(0.0, blank.length, 0.5 / ppm)
+    y_edge = 0.0 if name == "lower" else blank.width
+    flat = np.abs(np.interp(xs, mm[:, 0], mm[:, 1]) - y_edge) <= UNCUT_PX / ppm
+    # a short run is the crest between two cuts (rounded or slanted by the cutter), not the edge
+    runs = [(a, b) for a, b in _spans(xs, flat) if b - a >= RUN_MIN_MM]
+    # a curve that never meets the edge (its uncut level lies off it): nothing to go by
+    return runs or None
+
+
 def refine_corners(
     image: np.ndarray, blank: BlankSpec, corners: dict, *, seed: int = 0, curves: dict | None = None
 ) -> CornerRefinement:
@@ -290,7 +317,8 @@ def refine_corners(
         ppm = px_per_mm(H, blank)
         for name in noise:
             face = _tip_face(blank, H, curves) if name == "tip" else None
-            fits[name], noise[name] = trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face)
+            runs = _uncut_runs(blank, H, curves, name, ppm)
+            fits[name], noise[name] = trace_line(gray, H, blank, name, ppm, search, rng, noise[name], face, runs)
         nxt = {}
         for c in CORNER_NAMES:
             lines = [fits[n] for n in LINE_OF[c]]
