@@ -205,3 +205,25 @@ def test_corner_from_a_loose_line_only_within_its_support(monkeypatch, reach):
     # Q (the shoulder trusted, the upper edge loose) is the loose intersection only in the
     # layout whose support (next to the shoulder) reaches it
     assert cr.mode["Q"] == ("loose" if reach == "beyond" else "projected")
+
+
+def test_a_bitted_edge_is_traced_only_along_its_uncut_runs():
+    """The upper edge of an edge-cut key is a line only where the clicked curve runs along it: by
+    the shoulder and the tip, not in the cuts nor on the short crest between two cuts."""
+    from services.worker.vision.refine import _uncut_runs
+
+    blank = BLANKS["KW1"]
+    L, w, ppm = blank.length, blank.width, 20.0
+    H = np.diag([ppm, -ppm, 1.0])
+    H[1, 2] = 400.0
+    x = np.array([0.0, 3.0, 3.6, 5.0, 6.4, 6.8, 7.2, 8.6, 10.0, 10.6, 20.0, L])
+    y = np.array([w, w, w - 1.0, w - 1.0, w, w, w - 1.2, w - 1.2, w - 1.2, w, w, w])
+    y = y + 0.8 / ppm * (-1.0) ** np.arange(len(y))  # clicks a little off, either way
+    curves = {"upper": apply_h(H, np.column_stack([x, y]))}
+    runs = _uncut_runs(blank, H, curves, "upper", ppm)
+    assert len(runs) == 2
+    (a0, b0), (a1, b1) = runs
+    assert a0 == 0.0 and 3.0 <= b0 < 3.6 and 10.0 < a1 <= 10.6 and b1 > L - 0.1
+    assert _uncut_runs(blank, H, curves, "lower", ppm) is None  # the lower edge is not bitted
+    assert _uncut_runs(BLANKS["TRK-A"], H, {"upper": curves["upper"], "lower": curves["upper"]}, "upper", ppm) is None
+    assert _uncut_runs(blank, H, None, "upper", ppm) is None
