@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.special import ndtr
 
 SATURATED = 250.0  # grey level at which a photo's highlights are clipped
 STEP_MONOTONE = 0.6  # |I+ - I-| / (|I+ - Ic| + |Ic - I-|): 1 for a clean step, ~0 for a thin line
@@ -396,8 +397,6 @@ def banded_step_edges(
     w = np.maximum(np.asarray(band_px, float), 0.0)[:, None, None]  # (n, 1, 1)
     e = np.arange(u.min() + 1.0, u.max() - 1.0 + 1e-9, 0.25)  # candidate face-edge positions, px
     s = max(float(sigma_px), 0.3)
-    from scipy.special import ndtr
-
     uu = u[None, None, :]
     ee = e[None, :, None]
     inner = ndtr((ee - uu) / s)  # (1, E, m): share of the face

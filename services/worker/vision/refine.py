@@ -591,7 +591,8 @@ def snap_polyline(
                     mo[merged], _ = banded_step_edges(gray, H, base[merged], nrm[merged], search_px / ppm, 0.5 / ppm,
                                                       face, band[merged], sigma, ppm)
                 ok = np.isfinite(mo) & (np.abs(mo) <= (search_px - 1.5) / ppm)
-                # where a gradient peak already marks the modelled edge, the peak is the sharper measure
+                # where a gradient peak already marks the modelled edge, the peak is the sharper measure;
+                # the model's edge counts as strong as the staircase's clearest peak (none: no candidate)
                 ok &= ~(usable & (np.abs(np.nan_to_num(off, nan=np.inf) - mo[:, None]) * ppm <= AGREE_PX)).any(axis=1)
                 off = np.column_stack([off, mo])
                 snr = np.column_stack([snr, np.where(ok, np.nanmax(np.where(usable, snr, np.nan), axis=1, initial=0.0), 0.0)])
