@@ -60,6 +60,10 @@ WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width
 ASPECT_BAD = 0.08  # |log| aspect error of a square outline that no 3 px corner error makes (~8 % of the width)
 ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
+CAMERA_OK = 1.0  # camera cost (aspect and squareness errors in units of camera_check's tolerances) of a believable outline
+CAMERA_REACH = 0.6  # of the blade's width: how far a line is searched again when the camera rejects the outline
+CAMERA_LINES = 5  # straight edges sought near each line on that search
+CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
 
 
 @dataclass
@@ -93,19 +97,14 @@ class _Edge:
     support: float  # share of the profiles whose edge lies on the fitted line
 
 
-def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
-           step: float = 2.0, skip: tuple[float, float] | None = None) -> _Edge:
-    """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
-
-    With ``outward`` (a unit vector away from the key), of the straight edges found (the
-    strongest, then the strongest of what is left, ...) the outermost one with at least half
-    the strongest's support is kept: inside its outline a key has straight edges too (a
-    groove's walls and ends, warding grooves), outside it only the table, its shadow and clutter.
-    """
+def _straight_edges(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, count: int,
+                    step: float = 2.0, skip: tuple[float, float] | None = None) -> tuple[list, int]:
+    """Up to ``count`` straight edges near the segment p → q (px of ``gray``) within ``search`` px:
+    the strongest, then the strongest of what is left, ...; (line fits, number of profiles)."""
     d = q - p
     ln = float(np.hypot(*d))
     if ln < 4:
-        return _Edge(None, 0.0)
+        return [], 0
     u = d / ln
     nrm = np.array([-u[1], u[0]])
     t = np.arange(0.5 * step, ln, step)
@@ -117,7 +116,7 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
     w = np.where(np.isfinite(hits.offset) & (hits.strength >= 4 * hits.noise), hits.strength, 0.0).reshape(-1)
     pid = np.repeat(np.arange(len(base)), hits.offset.shape[1])
     found = []
-    for _ in range(OUTER_LINES if outward is not None else 1):
+    for _ in range(count):
         fit = fit_line(pts, w, pid, tol=1.0, rng=rng, iterations=RANSAC_ITER)
         if fit is None:
             break
@@ -125,11 +124,25 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
         w = np.where(near, 0.0, w)
         if abs(float(fit.abc[:2] @ u)) <= np.sin(np.radians(MAX_TURN_DEG)):
             found.append(fit)  # a line turned far from the outline's is another edge (a groove's end)
+    return found, len(base)
+
+
+def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
+           step: float = 2.0, skip: tuple[float, float] | None = None) -> _Edge:
+    """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
+
+    With ``outward`` (a unit vector away from the key), of the straight edges found (the
+    strongest, then the strongest of what is left, ...) the outermost one with at least half
+    the strongest's support is kept: inside its outline a key has straight edges too (a
+    groove's walls and ends, warding grooves), outside it only the table, its shadow and clutter.
+    """
+    found, n = _straight_edges(gray, p, q, search, rng, OUTER_LINES if outward is not None else 1,
+                               step=step, skip=skip)
     if not found:
         return _Edge(None, 0.0)
     best = found[0]
     if outward is not None:
-        mid = p + 0.5 * d
+        mid = p + 0.5 * (q - p)
         strong = [f for f in found if f.inliers >= 0.5 * found[0].inliers]
 
         def out_offset(f):  # where the line crosses the normal through the middle, outwards
@@ -137,7 +150,7 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
             den = a * outward[0] + b * outward[1]
             return -(a * mid[0] + b * mid[1] + c) / den if abs(den) > 1e-6 else -np.inf
         best = max(strong, key=out_offset)
-    return _Edge(best.abc, best.inliers / len(base))
+    return _Edge(best.abc, best.inliers / n)
 
 
 def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
@@ -194,6 +207,44 @@ def _verify(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng,
     wsum = sum(WEIGHTS[k] for k in per)
     support = sum(WEIGHTS[k] * min(v / 0.8, 1.0) for k, v in per.items()) / max(wsum, 1e-9)
     return q, float(support), per
+
+
+SIDES = ("lower", "upper", "tip", "shoulder")
+CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))  # O, P, R, Q
+
+
+def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+    """An outline no centred camera sees as the blank's rectangle usually has one line on another
+    edge (an upper edge on a warding groove or a cut, a tip on a groove's end, a lower edge on a
+    shadow): keep three lines, find the photo's straight edges over a wide band around the
+    fourth, and take the one with which some lens sees the blank's aspect, square. An outline
+    the camera already believes, or one no single edge repairs, is kept."""
+    size = (gray.shape[1], gray.shape[0])
+    best_cost = camera_check.camera_costs(quad[None], size, ratio)[0]
+    if best_cost <= CAMERA_OK:
+        return quad
+    w = float(np.hypot(*(quad[3] - quad[0])))
+    lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
+    best = quad
+    for name, (a, b, sk) in _segments(quad, m).items():
+        found, n = _straight_edges(gray, a, b, CAMERA_REACH * w, rng, CAMERA_LINES, skip=sk)
+        outlines = []
+        for fit in found:
+            if fit.inliers < CAMERA_SUPPORT * n:
+                continue
+            trial = dict(lines, **{name: fit.abc})
+            pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
+            if any(p is None for p in pts):
+                continue
+            new = np.array(pts, float)
+            if np.max(np.hypot(*(new - quad).T)) <= 2 * w:  # else the line crossed another: no outline
+                outlines.append(new)
+        if outlines:
+            costs = camera_check.camera_costs(np.array(outlines), size, ratio)
+            k = int(np.argmin(costs))
+            if costs[k] < best_cost:
+                best, best_cost = outlines[k], float(costs[k])
+    return best if best_cost <= CAMERA_OK else quad
 
 
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
@@ -302,6 +353,8 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    # its own random draws: an outline the camera believes is traced exactly as before
+    quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)
     coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
     corners = dict(coarse)

@@ -68,3 +68,28 @@ def camera_trust(fit: CameraFit | None) -> float:
     if fit is None:
         return 0.0
     return float(np.exp(-(fit.ratio_err / RATIO_TOL) ** 2 - (fit.skew / SKEW_TOL) ** 2))
+
+
+def camera_costs(quads: np.ndarray, size: tuple[int, int], ratio: float) -> np.ndarray:
+    """Per outline (n, 4, 2) px, ``camera_fit``'s cost under its best lens: (aspect error /
+    RATIO_TOL)² + (skew / SKEW_TOL)² (0: the blank's rectangle exactly; inf: degenerate).
+    Vectorised over outlines and lenses, for searching the outlines a camera allows."""
+    src = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
+    Hs = np.full((len(quads), 3, 3), np.nan)
+    for i, q in enumerate(quads):
+        try:
+            Hs[i] = cv2.getPerspectiveTransform(src, np.float32(q))
+        except cv2.error:
+            continue
+    cx, cy = (size[0] - 1) / 2, (size[1] - 1) / 2
+    fs = np.geomspace(*F_RANGE, F_STEPS) * float(max(size))
+    h0, h1, h2 = Hs[:, 0, None, :2], Hs[:, 1, None, :2], Hs[:, 2, None, :2]  # (n, 1, 2): columns 1, 2
+    g = np.stack([(h0 - cx * h2) / fs[None, :, None], (h1 - cy * h2) / fs[None, :, None],
+                  np.broadcast_to(h2, h0.shape[:1] + (len(fs), 2))], axis=-1)  # (n, f, column, xyz)
+    n1, n2 = np.linalg.norm(g[:, :, 0], axis=-1), np.linalg.norm(g[:, :, 1], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.abs(np.sum(g[:, :, 0] * g[:, :, 1], axis=-1)) / (n1 * n2)
+        e = np.abs(np.log(n1 / n2 / ratio))
+        cost = (e / RATIO_TOL) ** 2 + (c / SKEW_TOL) ** 2
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    return cost.min(axis=1)
