@@ -64,6 +64,9 @@ CAMERA_OK = 1.0  # camera cost (aspect and squareness errors in units of camera_
 CAMERA_REACH = 0.6  # of the blade's width: how far a line is searched again when the camera rejects the outline
 CAMERA_LINES = 5  # straight edges sought near each line on that search
 CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
+ENDS_COST = 0.04  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
+ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
+ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
 
 
 @dataclass
@@ -213,21 +216,19 @@ SIDES = ("lower", "upper", "tip", "shoulder")
 CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))  # O, P, R, Q
 
 
-def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
-    """An outline no centred camera sees as the blank's rectangle usually has one line on another
-    edge (an upper edge on a warding groove or a cut, a tip on a groove's end, a lower edge on a
-    shadow): keep three lines, find the photo's straight edges over a wide band around the
-    fourth, and take the one with which some lens sees the blank's aspect, square. An outline
-    the camera already believes, or one no single edge repairs, is kept."""
+def _camera_lines(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng,
+                  names: tuple[str, ...], reach: float) -> tuple[np.ndarray, float]:
+    """Of the outlines made by replacing one of the lines ``names`` with a straight edge of the
+    photo within ``reach`` px of it, the one a centred camera fits best: (outline, camera cost)."""
     size = (gray.shape[1], gray.shape[0])
-    best_cost = camera_check.camera_costs(quad[None], size, ratio)[0]
-    if best_cost <= CAMERA_OK:
-        return quad
+    best_cost = float(camera_check.camera_costs(quad[None], size, ratio)[0])
     w = float(np.hypot(*(quad[3] - quad[0])))
     lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
     best = quad
     for name, (a, b, sk) in _segments(quad, m).items():
-        found, n = _straight_edges(gray, a, b, CAMERA_REACH * w, rng, CAMERA_LINES, skip=sk)
+        if name not in names:
+            continue
+        found, n = _straight_edges(gray, a, b, reach, rng, CAMERA_LINES, skip=sk)
         outlines = []
         for fit in found:
             if fit.inliers < CAMERA_SUPPORT * n:
@@ -244,7 +245,34 @@ def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel
             k = int(np.argmin(costs))
             if costs[k] < best_cost:
                 best, best_cost = outlines[k], float(costs[k])
-    return best if best_cost <= CAMERA_OK else quad
+    return best, best_cost
+
+
+def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+    """An outline no centred camera sees as the blank's rectangle usually has one line on another
+    edge (an upper edge on a warding groove or a cut, a tip on a groove's end, a lower edge on a
+    shadow): keep three lines, find the photo's straight edges over a wide band around the
+    fourth, and take the one with which some lens sees the blank's aspect, square. An outline
+    the camera already believes, or one no single edge repairs, is kept."""
+    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    if cost <= CAMERA_OK:
+        return quad
+    w = float(np.hypot(*(quad[3] - quad[0])))
+    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, SIDES, CAMERA_REACH * w)
+    return new if new_cost <= CAMERA_OK else quad
+
+
+def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+    """A tip or shoulder a few % of the length off (a groove's end, a handle's wall's far edge)
+    leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
+    right outline does not show: where it does, try the straight edges just beside the ends and
+    keep one with which the camera fits clearly better."""
+    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    if cost <= ENDS_COST:
+        return quad
+    ln = float(np.hypot(*(quad[1] - quad[0])))
+    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
+    return new if new_cost <= ENDS_GAIN * cost else quad
 
 
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
@@ -378,6 +406,13 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
             if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        # its own random draws, like the silhouette's repair
+        quad_face = rf.corners_array(face)
+        ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
+        if ends is not quad_face:
+            cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
+            face, modes = cr.corners, cr.mode
+            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
         corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
