@@ -64,7 +64,7 @@ CAMERA_OK = 1.0  # camera cost (aspect and squareness errors in units of camera_
 CAMERA_REACH = 0.6  # of the blade's width: how far a line is searched again when the camera rejects the outline
 CAMERA_LINES = 5  # straight edges sought near each line on that search
 CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
-ENDS_COST = 0.04  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
+ENDS_COST = 0.02  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
 ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
 ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
 
