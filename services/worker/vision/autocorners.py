@@ -22,6 +22,13 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
    photo).
 
+The camera (``camera_check``) repairs one line twice: a silhouette outline no centred camera
+sees as the blank's rectangle gets each of its lines searched again over a wide band (the
+others kept) and takes the photo's straight edge with which the camera believes it (a lower
+edge on a shadow, a tip on a groove's end); a face outline whose aspect is still ~1 % off gets
+its tip and shoulder tried against the straight edges just beside them (a handle wall's far
+edge, a groove's end), kept only where the camera fits clearly better.
+
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
 sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted; halved
 when a centred camera sees the outline square but with another aspect than the blank's

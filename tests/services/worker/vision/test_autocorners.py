@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from services.worker.synth.scene import synthesize
+from services.worker.vision import autocorners as ac
 from services.worker.vision import bladefind
 from services.worker.vision.annotate import improve_annotations
 from services.worker.vision.autocorners import find_corners
@@ -120,3 +121,56 @@ def test_a_strip_read_from_its_other_end_or_side_is_the_strip_built_that_way():
                                    err_msg=name)
         np.testing.assert_allclose(view.line(), built.line(), atol=0.05, err_msg=name)
         np.testing.assert_allclose(view.to_image(a0, b0), built.to_image(a0, b0), atol=1e-6, err_msg=name)
+
+
+def _frontal_blade(blank, groove: str):
+    """A frontal flat blade of the blank's aspect, centred on a 1600x1200 table, with a darker
+    band on its face that makes straight edges inside it: along the blade next to the upper
+    edge (``groove="upper"``, a warding groove) or across it just before the tip (``"tip"``,
+    a groove's end). Returns (gray image, true O, P, R, Q, the outline with that line on the band)."""
+    length = 990.0
+    width = length * blank.width / blank.length
+    cx, cy = 799.5, 599.5
+    quad = np.array([[cx - length / 2, cy + width / 2], [cx + length / 2, cy + width / 2],
+                     [cx + length / 2, cy - width / 2], [cx - length / 2, cy - width / 2]])
+    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
+    img = np.full((1200, 1600), 60.0, np.float32)
+    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
+    img[on] = 190.0
+    wrong = quad.copy()
+    if groove == "upper":
+        top = cy - width / 2
+        img[on & (ys >= top + 0.15 * width) & (ys <= top + 0.25 * width)] = 110.0
+        wrong[2:, 1] = top + 0.25 * width  # the upper edge on the band's lower edge
+    else:
+        tip = cx + length / 2
+        img[on & (xs >= tip - 0.05 * length) & (xs <= tip - 0.03 * length)] = 110.0
+        wrong[1:3, 0] = tip - 0.03 * length  # the tip on the band's edge next to it
+    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 2.0, img.shape).astype(np.float32)
+    return img, quad, wrong
+
+
+def test_an_upper_edge_on_a_groove_moves_to_where_the_camera_sees_the_blanks_rectangle():
+    blank = seeded_blanks()["TRK-A"]
+    img, truth, wrong = _frontal_blade(blank, "upper")
+    m = bladefind.BladeModel(blank)
+    fixed = ac._camera_complete(img, wrong, m, blank.length / blank.width, np.random.default_rng(1))
+    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
+
+
+def test_a_tip_on_a_grooves_end_moves_to_the_tip_the_camera_fits():
+    blank = seeded_blanks()["TRK-A"]
+    img, truth, wrong = _frontal_blade(blank, "tip")
+    m = bladefind.BladeModel(blank)
+    fixed = ac._camera_ends(img, wrong, m, blank.length / blank.width, np.random.default_rng(2))
+    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
+
+
+@pytest.mark.parametrize("groove", ["upper", "tip"])
+def test_an_outline_the_camera_believes_is_kept_beside_a_groove(groove):
+    blank = seeded_blanks()["TRK-A"]
+    img, truth, _ = _frontal_blade(blank, groove)
+    m = bladefind.BladeModel(blank)
+    ratio = blank.length / blank.width
+    assert ac._camera_complete(img, truth, m, ratio, np.random.default_rng(1)) is truth
+    assert ac._camera_ends(img, truth, m, ratio, np.random.default_rng(2)) is truth
