@@ -22,6 +22,13 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
    photo).
 
+The camera (``camera_check``) repairs one line twice: a silhouette outline no centred camera
+sees as the blank's rectangle gets each of its lines searched again over a wide band (the
+others kept) and takes the photo's straight edge with which the camera believes it (a lower
+edge on a shadow, a tip on a groove's end); a face outline whose aspect is still ~1 % off gets
+its tip and shoulder tried against the straight edges just beside them (a handle wall's far
+edge, a groove's end), kept only where the camera fits clearly better.
+
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
 sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted; halved
 when a centred camera sees the outline square but with another aspect than the blank's
@@ -60,6 +67,13 @@ WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width
 ASPECT_BAD = 0.08  # |log| aspect error of a square outline that no 3 px corner error makes (~8 % of the width)
 ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
+CAMERA_OK = 1.0  # camera cost (aspect and squareness errors in units of camera_check's tolerances) of a believable outline
+CAMERA_REACH = 0.6  # of the blade's width: how far a line is searched again when the camera rejects the outline
+CAMERA_LINES = 5  # straight edges sought near each line on that search
+CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
+ENDS_COST = 0.02  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
+ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
+ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
 
 
 @dataclass
@@ -93,19 +107,14 @@ class _Edge:
     support: float  # share of the profiles whose edge lies on the fitted line
 
 
-def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
-           step: float = 2.0, skip: tuple[float, float] | None = None) -> _Edge:
-    """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
-
-    With ``outward`` (a unit vector away from the key), of the straight edges found (the
-    strongest, then the strongest of what is left, ...) the outermost one with at least half
-    the strongest's support is kept: inside its outline a key has straight edges too (a
-    groove's walls and ends, warding grooves), outside it only the table, its shadow and clutter.
-    """
+def _straight_edges(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, count: int,
+                    step: float = 2.0, skip: tuple[float, float] | None = None) -> tuple[list, int]:
+    """Up to ``count`` straight edges near the segment p → q (px of ``gray``) within ``search`` px:
+    the strongest, then the strongest of what is left, ...; (line fits, number of profiles)."""
     d = q - p
     ln = float(np.hypot(*d))
     if ln < 4:
-        return _Edge(None, 0.0)
+        return [], 0
     u = d / ln
     nrm = np.array([-u[1], u[0]])
     t = np.arange(0.5 * step, ln, step)
@@ -117,7 +126,7 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
     w = np.where(np.isfinite(hits.offset) & (hits.strength >= 4 * hits.noise), hits.strength, 0.0).reshape(-1)
     pid = np.repeat(np.arange(len(base)), hits.offset.shape[1])
     found = []
-    for _ in range(OUTER_LINES if outward is not None else 1):
+    for _ in range(count):
         fit = fit_line(pts, w, pid, tol=1.0, rng=rng, iterations=RANSAC_ITER)
         if fit is None:
             break
@@ -125,11 +134,25 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
         w = np.where(near, 0.0, w)
         if abs(float(fit.abc[:2] @ u)) <= np.sin(np.radians(MAX_TURN_DEG)):
             found.append(fit)  # a line turned far from the outline's is another edge (a groove's end)
+    return found, len(base)
+
+
+def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
+           step: float = 2.0, skip: tuple[float, float] | None = None) -> _Edge:
+    """Fit the straight edge near the segment p → q (px of ``gray``), searching ``search`` px.
+
+    With ``outward`` (a unit vector away from the key), of the straight edges found (the
+    strongest, then the strongest of what is left, ...) the outermost one with at least half
+    the strongest's support is kept: inside its outline a key has straight edges too (a
+    groove's walls and ends, warding grooves), outside it only the table, its shadow and clutter.
+    """
+    found, n = _straight_edges(gray, p, q, search, rng, OUTER_LINES if outward is not None else 1,
+                               step=step, skip=skip)
     if not found:
         return _Edge(None, 0.0)
     best = found[0]
     if outward is not None:
-        mid = p + 0.5 * d
+        mid = p + 0.5 * (q - p)
         strong = [f for f in found if f.inliers >= 0.5 * found[0].inliers]
 
         def out_offset(f):  # where the line crosses the normal through the middle, outwards
@@ -137,7 +160,7 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
             den = a * outward[0] + b * outward[1]
             return -(a * mid[0] + b * mid[1] + c) / den if abs(den) > 1e-6 else -np.inf
         best = max(strong, key=out_offset)
-    return _Edge(best.abc, best.inliers / len(base))
+    return _Edge(best.abc, best.inliers / n)
 
 
 def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
@@ -194,6 +217,69 @@ def _verify(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng,
     wsum = sum(WEIGHTS[k] for k in per)
     support = sum(WEIGHTS[k] * min(v / 0.8, 1.0) for k, v in per.items()) / max(wsum, 1e-9)
     return q, float(support), per
+
+
+SIDES = ("lower", "upper", "tip", "shoulder")
+CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))  # O, P, R, Q
+
+
+def _camera_lines(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng,
+                  names: tuple[str, ...], reach: float) -> tuple[np.ndarray, float]:
+    """Of the outlines made by replacing one of the lines ``names`` with a straight edge of the
+    photo within ``reach`` px of it, the one a centred camera fits best: (outline, camera cost)."""
+    size = (gray.shape[1], gray.shape[0])
+    best_cost = float(camera_check.camera_costs(quad[None], size, ratio)[0])
+    w = float(np.hypot(*(quad[3] - quad[0])))
+    lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
+    best = quad
+    for name, (a, b, sk) in _segments(quad, m).items():
+        if name not in names:
+            continue
+        found, n = _straight_edges(gray, a, b, reach, rng, CAMERA_LINES, skip=sk)
+        outlines = []
+        for fit in found:
+            if fit.inliers < CAMERA_SUPPORT * n:
+                continue
+            trial = dict(lines, **{name: fit.abc})
+            pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
+            if any(p is None for p in pts):
+                continue
+            new = np.array(pts, float)
+            if np.max(np.hypot(*(new - quad).T)) <= 2 * w:  # else the line crossed another: no outline
+                outlines.append(new)
+        if outlines:
+            costs = camera_check.camera_costs(np.array(outlines), size, ratio)
+            k = int(np.argmin(costs))
+            if costs[k] < best_cost:
+                best, best_cost = outlines[k], float(costs[k])
+    return best, best_cost
+
+
+def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+    """An outline no centred camera sees as the blank's rectangle usually has one line on another
+    edge (an upper edge on a warding groove or a cut, a tip on a groove's end, a lower edge on a
+    shadow): keep three lines, find the photo's straight edges over a wide band around the
+    fourth, and take the one with which some lens sees the blank's aspect, square. An outline
+    the camera already believes, or one no single edge repairs, is kept."""
+    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    if cost <= CAMERA_OK:
+        return quad
+    w = float(np.hypot(*(quad[3] - quad[0])))
+    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, SIDES, CAMERA_REACH * w)
+    return new if new_cost <= CAMERA_OK else quad
+
+
+def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+    """A tip or shoulder a few % of the length off (a groove's end, a handle's wall's far edge)
+    leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
+    right outline does not show: where it does, try the straight edges just beside the ends and
+    keep one with which the camera fits clearly better."""
+    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    if cost <= ENDS_COST:
+        return quad
+    ln = float(np.hypot(*(quad[1] - quad[0])))
+    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
+    return new if new_cost <= ENDS_GAIN * cost else quad
 
 
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
@@ -302,6 +388,8 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    # its own random draws: an outline the camera believes is traced exactly as before
+    quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)
     coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
     corners = dict(coarse)
@@ -325,6 +413,13 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
             if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        # its own random draws, like the silhouette's repair
+        quad_face = rf.corners_array(face)
+        ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
+        if ends is not quad_face:
+            cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
+            face, modes = cr.corners, cr.mode
+            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
         corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
