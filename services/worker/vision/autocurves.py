@@ -179,6 +179,15 @@ PASSES_APART_PX, PASSES_APART_MM, PASSES_APART_FACTOR = 1.0, 0.35, 0.5
 # were 2.6-3.5 px off; curves within the bounds, 3.2 px at most)
 END_SPREAD_OK_PX = 2.0
 WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
+# A track's groove is a smooth cutter path. Where its path collects less than BRIDGE_SNR on average
+# over BRIDGE_WIN_MM the photo shows no edge there (the face against a table of its own shade beyond
+# a division, a clutter mark, the groove's start), and the path only wanders after noise: the cutter
+# path is carried across such a gap from the well-supported path either side (its value and slope
+# over BRIDGE_ANCHOR_MM), over at most BRIDGE_MAX_MM; at an end, over at most END_BRIDGE_MAX_MM. A
+# stretch shorter than the window is the noise of a real edge, not a gap.
+BRIDGE_SNR, BRIDGE_WIN_MM = 4.0, 0.2
+BRIDGE_ANCHOR_MM = 1.0
+BRIDGE_MAX_MM, END_BRIDGE_MAX_MM = 4.0, 1.0
 
 
 def curve_band(blank: BlankSpec, name: str) -> tuple[float, float]:
@@ -272,6 +281,64 @@ def _longest_run(flags: np.ndarray) -> int:
     return int(np.max(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1), initial=0))
 
 
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the runs of True."""
+    e = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
+    return list(zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1), strict=True))
+
+
+def _anchor(x: np.ndarray, y: np.ndarray, sel: np.ndarray, at: float) -> tuple[float, float] | None:
+    """(y, dy/dx) at ``at`` of the parabola fitted to the path's points ``sel``, or None if too few."""
+    if sel.sum() < 6:
+        return None
+    p = np.polyfit(x[sel] - at, y[sel], 2)
+    return float(p[2]), float(p[1])
+
+
+def bridge_gaps(x: np.ndarray, y: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A track's path with its unsupported stretches replaced by the smooth cutter path.
+
+    Inside, a gap (mean support below ``BRIDGE_SNR`` over ``BRIDGE_WIN_MM``) of at most
+    ``BRIDGE_MAX_MM`` between well-supported path is a cubic Hermite curve from the value and slope
+    of the path's parabola over ``BRIDGE_ANCHOR_MM`` either side; a gap at an end, of at most
+    ``END_BRIDGE_MAX_MM``, is dropped (the ends are carried on from the path that remains).
+    Returns x, y and the total length (mm) bridged or dropped.
+    """
+    if len(x) < 8:
+        return x, y, 0.0
+    step = float(np.median(np.diff(x)))
+    n = max(1, int(round(BRIDGE_WIN_MM / max(step, 1e-9))))
+    mean = np.convolve(np.pad(np.clip(support, 0, None), (n // 2, n - 1 - n // 2), mode="edge"),
+                       np.ones(n) / n, mode="valid")
+    weak = mean < BRIDGE_SNR
+    y = y.copy()
+    drop = np.zeros(len(x), bool)
+    done = 0.0
+    for i0, i1 in _runs(weak):
+        length = (i1 - i0) * step
+        if length < BRIDGE_WIN_MM:
+            continue
+        if i0 == 0 or i1 == len(x):
+            if length <= END_BRIDGE_MAX_MM and (~weak).sum() >= 6:
+                drop[i0:i1] = True
+                done += length
+            continue
+        if length > BRIDGE_MAX_MM:
+            continue
+        xa, xb = x[i0 - 1], x[i1]
+        left = _anchor(x, y, ~weak & (x <= xa) & (x >= xa - BRIDGE_ANCHOR_MM), xa)
+        right = _anchor(x, y, ~weak & (x >= xb) & (x <= xb + BRIDGE_ANCHOR_MM), xb)
+        if left is None or right is None:
+            continue
+        h = xb - xa
+        t = (x[i0:i1] - xa) / h
+        h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
+        h01, h11 = -2 * t**3 + 3 * t**2, t**3 - t**2
+        y[i0:i1] = h00 * left[0] + h10 * h * left[1] + h01 * right[0] + h11 * h * right[1]
+        done += length
+    return x[~drop], y[~drop], round(float(done), 3)
+
+
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
                     smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
@@ -343,6 +410,10 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
                                 for t in parts]) * ppm > PASSES_APART_PX
         apart_mm = _longest_run(_close(apart, INNER_GAP_COLS)) * step_mm
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
+        bridged = 0.0
+        if blank.cut is Cut.track:
+            x, y, bridged = bridge_gaps(x[keep], y[keep], sup[keep])
+            keep = np.ones(len(x), bool)
         x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
         margin = float(np.percentile(mar, 5))
         support = float(np.mean(sup))
@@ -359,7 +430,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3),
-            "passes_apart_mm": round(apart_mm, 3), "polarity": [int(t.polarity) for t in parts],
+            "passes_apart_mm": round(apart_mm, 3), "bridged_mm": bridged, "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:
