@@ -10,7 +10,15 @@ import pytest
 
 from services.worker.synth.scene import synthesize
 from services.worker.vision.annotate import improve_annotations
-from services.worker.vision.autocurves import _extend_to_ends, curve_band, trace_curves
+from services.worker.vision.autocurves import (
+    BRIDGE_MAX_MM,
+    BRIDGE_SNR,
+    BRIDGE_WIN_MM,
+    _extend_to_ends,
+    bridge_gaps,
+    curve_band,
+    trace_curves,
+)
 from services.worker.vision.confidence import LOW
 from services.worker.vision.edges import homography, to_gray
 from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
@@ -59,6 +67,46 @@ def test_a_tracks_ends_follow_its_bend_an_edge_cuts_its_straight_piece():
     flank = np.where(x < 5.0, 3.0, 3.0 + 1.5 * (x - 5.0))  # a root, then a straight flank
     xs, ys, spread = _extend_to_ends(x, flank, 10.0, 0.5, smooth=False)
     assert abs(ys[-1] - (3.0 + 1.5 * 5.0)) < 1e-6 and abs(ys[0] - 3.0) < 1e-6 and spread == 0.0
+
+
+def _wave(x):
+    return 4.0 + 0.8 * np.sin(x / 1.5)  # a smooth cutter path (radius of curvature >= 2.8 mm)
+
+
+def test_a_tracks_path_is_carried_across_a_stretch_without_an_edge_by_the_cutter_path():
+    x = np.arange(0.25, 15.75 + 1e-9, 0.04)
+    truth = _wave(x)
+    sup = np.full(len(x), 10.0)
+    gap = (x > 6.0) & (x < 8.5)  # no edge in the photo: the path wandered 0.3 mm after noise
+    sup[gap] = 1.0
+    y = np.where(gap, truth - 0.3 * np.sin(np.pi * (x - 6.0) / 2.5), truth)
+    xs, ys, done = bridge_gaps(x, y, sup)
+    assert np.array_equal(xs, x)
+    assert abs(done - 2.5) < 0.1
+    assert np.max(np.abs(ys - truth)) < 0.01  # the cutter's own path, to a hundredth of a mm
+    assert np.array_equal(ys[~gap], y[~gap])  # the supported path is not touched
+
+
+def test_only_gaps_longer_than_noise_and_shorter_than_the_cutters_reach_are_bridged():
+    x = np.arange(0.25, 15.75 + 1e-9, 0.04)
+    y = _wave(x) + 0.05 * (np.arange(len(x)) % 2)  # a path with its own per-column jitter
+    sup = np.full(len(x), 10.0)
+    short = (x > 3.0) & (x < 3.0 + 0.5 * BRIDGE_WIN_MM)  # a weak column or two: an edge's noise
+    sup[short] = 0.0
+    long_ = (x > 6.0) & (x < 6.0 + BRIDGE_MAX_MM + 1.0)  # too long to know where the cutter went
+    sup[long_] = 0.5 * BRIDGE_SNR
+    xs, ys, done = bridge_gaps(x, y, sup)
+    assert done == 0.0 and np.array_equal(ys, y)
+
+
+def test_a_weak_end_of_a_tracks_path_is_dropped_for_the_ends_to_be_carried_on():
+    x = np.arange(0.25, 15.75 + 1e-9, 0.04)
+    y = _wave(x)
+    sup = np.full(len(x), 10.0)
+    sup[x > 15.2] = 0.0  # the face against a table of its own shade near the tip
+    xs, ys, done = bridge_gaps(x, y, sup)
+    # (within a column of where it starts: the support is averaged over BRIDGE_WIN_MM)
+    assert 15.15 < xs[-1] < 15.25 and abs(done - 0.54) < 0.06 and np.array_equal(ys, y[: len(xs)])
 
 
 @pytest.mark.parametrize("seed", [31, 32])
