@@ -64,7 +64,7 @@ WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges wit
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 1  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
 WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
-ASPECT_BAD = 0.08  # |log| aspect error of a square outline that no 3 px corner error makes (~8 % of the width)
+ASPECT_BAD = 0.04  # |log| aspect error of a square outline that no 3 px corner error makes (4 % of a 75 px wide blade)
 ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
 CAMERA_OK = 1.0  # camera cost (aspect and squareness errors in units of camera_check's tolerances) of a believable outline
@@ -170,7 +170,7 @@ def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
     w = float(np.hypot(*up))
     e = up / max(w, 1e-9)
     ov = m.over * w
-    u0, u1 = m.upper_span  # a cut edge is straight only where it is uncut, next to the shoulder
+    u0, u1 = m.upper_uncut  # a cut edge is straight only where it is uncut, next to the shoulder
     segs = {"lower": (O, P, None) if m.lower_straight else (O + u0 * (P - O), O + u1 * (P - O), None),
             "upper": (Q + u0 * (R - Q), Q + u1 * (R - Q), None),
             "tip": (P + 0.1 * (R - P), R - 0.1 * (R - P), None)}

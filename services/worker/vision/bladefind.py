@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.worker.bitting.snap import flank_slope
 from shared.schemas.blank import BlankSpec, Cut
 
 WORK_SIDE = 320  # longest side (px) of the reduced photo
@@ -240,6 +241,12 @@ class BladeModel:
             self.upper_span = (0.03, min(0.9 * first / blank.length, 0.5))
         else:
             self.upper_span = (0.03, 0.12)
+        self.upper_uncut = self.upper_span  # where the upper edge is straight on any key of this blank
+        if blank.bitting is not None and blank.cut is not Cut.track:
+            # the deepest first cut leaves the edge half its root flat, then its flank, before its centre
+            bt = blank.bitting
+            uncut = bt.first_cut - 0.5 * bt.root_flat - (blank.width - min(bt.depths)) / flank_slope(bt)
+            self.upper_uncut = (0.03, float(np.clip(uncut / blank.length, 0.05, self.upper_span[1])))
         # the lower edge: straight all along unless it is cut too
         self.lower_straight = blank.cut is not Cut.double_edge
 

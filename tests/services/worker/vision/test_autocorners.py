@@ -174,3 +174,21 @@ def test_an_outline_the_camera_believes_is_kept_beside_a_groove(groove):
     ratio = blank.length / blank.width
     assert ac._camera_complete(img, truth, m, ratio, np.random.default_rng(1)) is truth
     assert ac._camera_ends(img, truth, m, ratio, np.random.default_rng(2)) is truth
+
+
+@pytest.mark.parametrize("name", ["KW1", "SC1"])
+def test_a_coded_upper_edge_is_traced_only_where_no_code_cuts_it(name):
+    """The straight stretch next to the shoulder ends where the deepest first cut's flank begins."""
+    from services.worker.bitting.snap import cut_profile
+
+    blank = seeded_blanks()[name]
+    bt = blank.bitting
+    m = bladefind.BladeModel(blank)
+    u0, u1 = m.upper_uncut
+    assert m.upper_span[0] <= u0 < u1 <= m.upper_span[1]
+    deepest = np.full(bt.cuts, min(bt.depths))
+    x = np.linspace(u0, u1, 50) * blank.length
+    assert np.allclose(cut_profile(x, blank.width, bt, deepest), blank.width)
+    if u1 > 0.05:  # not at the floor: just beyond it the deepest cut has begun
+        past = np.array([u1 * blank.length + 0.1])
+        assert cut_profile(past, blank.width, bt, deepest)[0] < blank.width - 0.05
