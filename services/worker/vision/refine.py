@@ -185,9 +185,14 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     px[~np.isfinite(off)] = np.nan
     fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
     if fit is not None:
-        supported = fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates) and fit.spread >= 0.25 * expected * ppm
+        enough = fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
+        supported = enough and fit.spread >= 0.25 * expected * ppm
         fit.ok = supported and fit.rms <= LINE_MAX_RMS_PX
-        fit.loose = supported and fit.rms <= LOOSE_MAX_RMS_PX and fit.inliers >= LOOSE_MIN_SHARE * fit.candidates
+        # a loose line places a corner only within its own support, so on a bitted edge it need
+        # only span a quarter of the uncut runs it was traced on, not of the whole blade
+        local = sum(min(b, blank.length) - max(a, 0.0) for a, b in runs) if runs else expected
+        fit.loose = (enough and fit.spread >= 0.25 * min(local, expected) * ppm and fit.rms <= LOOSE_MAX_RMS_PX
+                     and fit.inliers >= LOOSE_MIN_SHARE * fit.candidates)
     if (fit is None or not fit.ok) and name in FAINT_LINES:
         faint = _faint_line(gray, H, base, nrm, ppm, search_px, wall, FACE_SIDE[name])
         if faint is not None and faint.spread >= 0.25 * expected * ppm:
