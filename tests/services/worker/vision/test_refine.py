@@ -227,3 +227,27 @@ def test_a_bitted_edge_is_traced_only_along_its_uncut_runs():
     assert _uncut_runs(blank, H, curves, "lower", ppm) is None  # the lower edge is not bitted
     assert _uncut_runs(BLANKS["TRK-A"], H, {"upper": curves["upper"], "lower": curves["upper"]}, "upper", ppm) is None
     assert _uncut_runs(blank, H, None, "upper", ppm) is None
+
+
+def test_a_short_uncut_run_gives_a_loose_line_but_not_a_trusted_one():
+    """An edge cut's upper edge uncut only over its first 4 mm: traced on that run alone, its
+    line is good within the run (loose: it may place the shoulder's corner there) but too short
+    to be trusted as the edge of the whole blade (it would be carried to the tip's corner)."""
+    import cv2
+
+    from services.worker.vision.refine import trace_line
+
+    blank = BLANKS["KW1"]
+    L, w, ppm = blank.length, blank.width, 20.0
+    H = np.array([[ppm, 0.0, 60.0], [0.0, -ppm, 300.0], [0.0, 0.0, 1.0]])
+    yy, xx = np.mgrid[0:400, 0:int(L * ppm) + 120].astype(float)
+    x, y = (xx - 60.0) / ppm, (300.0 - yy) / ppm
+    top = np.where(x <= 4.0, w, w - 2.0)  # beyond 4 mm a deep cut, outside the search
+    face = (x >= 0) & (x <= L) & (y >= 0) & (y <= top)
+    img = cv2.GaussianBlur(np.where(face, 180.0, 60.0).astype(np.float32), (0, 0), 1.0)
+    img += np.random.default_rng(0).normal(0, 2.0, img.shape).astype(np.float32)
+    rng = np.random.default_rng(0)
+    fit, _ = trace_line(img, H, blank, "upper", ppm, 6.0, rng, runs=[(0.0, 4.0)])
+    assert fit is not None and fit.loose and not fit.ok
+    edge_px = np.ceil(300.0 - w * ppm) - 0.5  # between the last table row and the first face row
+    assert abs(fit.abc @ np.array([60.0 + 2.0 * ppm, edge_px, 1.0])) < 0.1  # on the edge
