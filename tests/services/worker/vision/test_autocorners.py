@@ -150,19 +150,13 @@ def _frontal_blade(blank, groove: str):
     return img, quad, wrong
 
 
-def test_an_upper_edge_on_a_groove_moves_to_where_the_camera_sees_the_blanks_rectangle():
+@pytest.mark.parametrize(("groove", "repair"), [("upper", "_camera_complete"), ("tip", "_camera_ends")])
+def test_a_line_on_a_groove_moves_to_where_the_camera_sees_the_blanks_rectangle(groove, repair):
+    """An upper edge on a warding groove (the long-edge repair), a tip on a groove's end (the ends')."""
     blank = seeded_blanks()["TRK-A"]
-    img, truth, wrong = _frontal_blade(blank, "upper")
+    img, truth, wrong = _frontal_blade(blank, groove)
     m = bladefind.BladeModel(blank)
-    fixed = ac._camera_complete(img, wrong, m, blank.length / blank.width, np.random.default_rng(1))
-    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
-
-
-def test_a_tip_on_a_grooves_end_moves_to_the_tip_the_camera_fits():
-    blank = seeded_blanks()["TRK-A"]
-    img, truth, wrong = _frontal_blade(blank, "tip")
-    m = bladefind.BladeModel(blank)
-    fixed = ac._camera_ends(img, wrong, m, blank.length / blank.width, np.random.default_rng(2))
+    fixed = getattr(ac, repair)(img, wrong, m, blank.length / blank.width, np.random.default_rng(1))
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
 
 
