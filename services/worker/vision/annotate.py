@@ -63,17 +63,18 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
     from services.worker.vision.refine import blade_frame, corners_array
 
     H = homography(blade_frame(blank), corners_array(cr.corners))
-    curves, info = {}, {}
+    curves, info, coarse = {}, {}, {}
     if blank.bitting is not None and blank.cut is not Cut.track:
         found = {}
         for name in blank.cut.curves:
             _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
             found[name] = (edge_mm, {"method": "code", **meta})
     else:
-        found = trace_curves(gray, blank, cr.corners)
+        found = trace_curves(gray, blank, cr.corners, coarse)
     # a found curve lies on the blade (a trace's ends carried along its slope may leave it)
     found = {n: (_on_blade(mm, blank), meta) for n, (mm, meta) in found.items()}
-    models = {n: mm for n, (mm, meta) in found.items()}
+    # a traced curve is checked against its snap as the halved trace was (what the check was measured on)
+    models = {n: _on_blade(coarse[n], blank) if n in coarse else mm for n, (mm, meta) in found.items()}
     for name, (edge_mm, meta) in found.items():
         curves[name] = [tuple(map(float, p)) for p in apply_h(H, edge_mm)]
         info[name] = meta

@@ -19,8 +19,8 @@ import numpy as np
 from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
 from services.worker.vision.edges import find_edges, homography
 from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
+from services.worker.vision.trace import MAX_TRACE_PPM, WARDING_PX, edge_search, warding_lines
 from services.worker.vision.trace import SUPPORT_CAP as TRACE_CAP
-from services.worker.vision.trace import WARDING_PX, edge_search, warding_lines
 from services.worker.vision.walls import wall_offsets
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
@@ -229,6 +229,17 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     second = _solve_all({n: es.at_slope(first[n].y) for n, es in searches.items()}, blank)
     for n, t in second.items():
         t.first_pass = first[n].y
+        t.coarse = t.y
+    if ppm > MAX_TRACE_PPM:
+        # A sharp photo was traced at half its resolution, where a narrow wall's two edges merge:
+        # each path is traced again at full resolution in a ribbon along it (``trace.CORRIDOR_PX``).
+        # Its support, margins and flags stay the halved trace's: only its place changes.
+        for n, t in second.items():
+            fine = edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n), wall_depth(blank),
+                               x_range, split, blank.thickness, open_tip=blank.cut is Cut.track, near=(t.x, t.y))
+            pol = t.polarities if t.polarities is not None else np.full(len(t.x), t.polarity)
+            pol = np.where(np.interp(fine.raster.x, t.x, pol) >= 0, 1.0, -1.0)
+            t.y = np.interp(t.x, fine.raster.x, fine.solve_near(pol))
     return second
 
 
@@ -374,7 +385,8 @@ def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
     return np.concatenate(xs), np.concatenate(ys), spread
 
 
-def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str, tuple[np.ndarray, dict]]:
+def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
+                 coarse: dict | None = None) -> dict[str, tuple[np.ndarray, dict]]:
     """Every curve of ``blank`` traced without a code: name -> ((n, 2) mm edge, info).
 
     All the curves of a key share one polarity (the face is brighter, or darker, than what lies
@@ -384,7 +396,8 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
     curve: it is traced from ``END_MM`` inside and carried on to the ends along its slope.
     ``info``: ``support`` (mean capped SNR along the path), ``margin`` (the 5th percentile over
     x of the lead, SNR units, of the best path over any path clearly off it there),
-    ``confidence`` 0..1, ``polarity`` (per section).
+    ``confidence`` 0..1, ``polarity`` (per section). ``coarse``: a dict to fill with each curve's
+    halved-raster trace (n, 2) mm (the curve itself on a photo traced at full resolution).
     """
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
@@ -406,15 +419,25 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict) -> dict[str,
         # (noise, a scratch) do not end its run
         step_mm = float(np.median(np.diff(parts[0].x)))
         inner_mm = _longest_run(_close(np.concatenate([t.inner for t in parts]), INNER_GAP_COLS)) * step_mm
-        apart = np.concatenate([np.abs(t.y - t.first_pass) if t.first_pass is not None else np.zeros(len(t.y))
-                                for t in parts]) * ppm > PASSES_APART_PX
+        # the flags are the halved trace's (what they were measured on), its place the full-resolution one's
+        yc = np.concatenate([t.coarse if t.coarse is not None else t.y for t in parts])
+        apart = np.concatenate([np.abs(yc0 - t.first_pass) if t.first_pass is not None else np.zeros(len(t.y))
+                                for yc0, t in zip(np.split(yc, np.cumsum([len(t.y) for t in parts])[:-1]), parts,
+                                                  strict=True)]) * ppm > PASSES_APART_PX
         apart_mm = _longest_run(_close(apart, INNER_GAP_COLS)) * step_mm
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
+        x, sup_k = x[keep], sup[keep]
         bridged = 0.0
+        xc = x
         if blank.cut is Cut.track:
-            x, y, bridged = bridge_gaps(x[keep], y[keep], sup[keep])
-            keep = np.ones(len(x), bool)
-        x, y, spread = _extend_to_ends(x[keep], y[keep], blank.length, 2 * end, blank.cut is Cut.track)
+            xc, yc, _ = bridge_gaps(x, yc[keep], sup_k)
+            x, y, bridged = bridge_gaps(x, y[keep], sup_k)
+        else:
+            yc, y = yc[keep], y[keep]
+        xc, yc, spread = _extend_to_ends(xc, yc, blank.length, 2 * end, blank.cut is Cut.track)
+        x, y, _ = _extend_to_ends(x, y, blank.length, 2 * end, blank.cut is Cut.track)
+        if coarse is not None:
+            coarse[n] = np.column_stack([xc, yc])
         margin = float(np.percentile(mar, 5))
         support = float(np.mean(sup))
         # The weakest stretch: a path can cross a short gap in the edge on its neighbours' word,

@@ -9,12 +9,17 @@ programme over the columns finds it exactly; forward and backward passes give, a
 column, the best path forced through any other row, so the *margin* of the chosen path over
 the best clearly different one says how ambiguous the photo is there.
 
+A sharp photo is traced on a halved raster, then again at full resolution in a narrow ribbon
+along that path (``ribbon``, ``edge_search``'s ``near``): there a narrow wall's two edges are apart.
+
 Three things the photo shows beside a face edge are handled by the model, not by luck:
 - the key's side wall (under tilt): its far edge lies outside the face by the wall's projected
   width (``walls.wall_offsets``); a path on an edge of its own is credited with the crest of
   the edge found one wall's width outwards, so the face edge (face + wall's far edge) beats the
   wall's far edge (far edge + table), and a path on the bare face a wall's width inside the
-  only edge there gets nothing (the far edge confirms a face edge, it does not make one);
+  only edge there gets nothing (the far edge confirms a face edge, it does not make one); and,
+  at full resolution, a path with a clear parallel edge inside it, up to about a wall's width
+  away, is on the far edge itself, the inner one being the face's: it gets nothing (``_inner_copy``);
 - the warding grooves of the blank's profile draw straight lines along x on the face: a flat
   path on one of them is not credited (a cut's root cannot be told from a warding line there);
 - the blade's outer edges, and the other curve: the caller gives the band of y the curve can
@@ -50,6 +55,22 @@ INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its shar
 SLOPE_SMOOTH_MM = 0.3  # a traced curve's slope, for its walls, is averaged over this much x
 NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
+# On the halved raster of a sharp photo a visible wall a few pixels wide merges with the face edge:
+# their two crests, a row or two apart, blur into one between them, and the path takes it (off by
+# half the wall). The path is traced again at the photo's full resolution within CORRIDOR_PX of it
+# (a wall of up to twice that: the halved path lies between its two edges), in a ribbon along it.
+CORRIDOR_PX = 6.0
+# A wall's far edge is the face edge's translated copy, always outwards of it: a path with a clear
+# parallel step edge inside it (INNER_SNR, and INNER_RATIO of the path's own: the two edges part the
+# wall's shade from the face's and from the floor's, of the same metal under the same light, so they
+# are alike in contrast, where a scratch on the face is much fainter), at most the predicted wall plus
+# WALL_ERR_FRAC of the parallax's whole length away (the camera from four corners misjudges the
+# parallax by that much: 3 rows predicted where the far edge is 10 away, at 13 degrees of tilt), is
+# on the far edge, and gets no support there. Applied only in the full-resolution ribbon (on the
+# halved raster the two crests of a narrow wall are one; applied in a halved raster's passes it
+# made them agree where they should part, and lost flags: reports/trace2).
+INNER_RATIO = 0.5
+WALL_ERR_FRAC = 0.5
 
 
 @dataclass
@@ -69,7 +90,9 @@ class Trace:
     polarity: float
     score: float
     inner: np.ndarray | None = None  # (n,) bool: ``EdgeSearch.inner_edge`` along the path
+    polarities: np.ndarray | None = None  # (n,) +-1 per column, for a path that may switch
     first_pass: np.ndarray | None = None  # (n,) mm: y of the first pass's path (walls at the step), if two
+    coarse: np.ndarray | None = None  # (n,) mm: y of the halved raster's path, if traced again at full resolution
 
 
 def warding_lines(blank: BlankSpec) -> np.ndarray:
@@ -101,6 +124,36 @@ class Raster:
     noise: float  # robust gradient noise, same unit
     ppm: float  # raster px per mm (the photo's, or half of it on a reduced photo)
     step: np.ndarray  # (C, R) bool: the photo looks like a step here, not a thin line (a scratch)
+    centre: np.ndarray | None = None  # (C,) mm: a ribbon's path; its rows are then ``y`` off it
+
+
+def _step_edges(img: np.ndarray) -> np.ndarray:
+    """(C, R) bool: brighter on one side than on the other a few rows away, monotonically: an
+    edge, not a scratch or a thin line, whose crest is as bright on both sides (as edges.find_edges)."""
+    k = STEP_SPAN_PX
+    pad = np.pad(img, ((0, 0), (k, k)), mode="edge")
+    lo, hi = pad[:, :-2 * k], pad[:, 2 * k:]
+    return np.abs(hi - lo) >= STEP_MONOTONE * (np.abs(hi - img) + np.abs(img - lo))
+
+
+def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: np.ndarray, half: float,
+           noise: float) -> Raster:
+    """The photo at its full resolution in a ribbon along a path ``centre`` (C,) mm at ``x``: row i
+    of column j is the blade point (x[j], centre[j] + y[i]), y from -``half`` to ``half`` mm a pixel
+    apart. Its gradients are the blade frame's (the ribbon is sheared along the path's slope);
+    ``noise`` is the full-resolution gradient noise (a ribbon along an edge is mostly edge)."""
+    d = 1.0 / ppm
+    offs = np.arange(-half, half + 1e-9, d)
+    pts = np.column_stack([np.repeat(x, len(offs)), (centre[:, None] + offs[None, :]).ravel()])
+    px = apply_h(H, pts).reshape(len(x), len(offs), 2).astype(np.float32)
+    img = cv2.remap(np.asarray(gray, np.float32), px[..., 0], px[..., 1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
+    gy = np.gradient(img, d, axis=1)
+    along = np.gradient(img, d, axis=0) if len(x) > 1 else np.zeros_like(img)
+    slope = np.gradient(centre, x) if len(x) > 1 else np.zeros(len(x))
+    gx = along - slope[:, None] * gy  # d/dx at fixed y = d/dx along the ribbon - the path's slope x d/dy
+    return Raster(x, offs, gx, gy, noise, ppm, _step_edges(img), centre)
 
 
 def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> Raster:
@@ -131,15 +184,36 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
     gx = np.gradient(img, d, axis=0)
     gy = np.gradient(img, d, axis=1)
-    med = np.median(gy)
-    noise = float(1.4826 * np.median(np.abs(gy - med)) + 1e-6)
     # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
     # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
-    k = STEP_SPAN_PX
-    pad = np.pad(img, ((0, 0), (k, k)), mode="edge")
-    lo, hi = pad[:, :-2 * k], pad[:, 2 * k:]
-    step = np.abs(hi - lo) >= STEP_MONOTONE * (np.abs(hi - img) + np.abs(img - lo))
-    return Raster(xs, ys, gx, gy, noise, ppm, step)
+    return Raster(xs, ys, gx, gy, _noise(gy), ppm, _step_edges(img))
+
+
+def _noise(gy: np.ndarray) -> float:
+    """The robust noise of a raster's gradient (most of a blade is flat)."""
+    return float(1.4826 * np.median(np.abs(gy - np.median(gy))) + 1e-6)
+
+
+def full_noise(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> float:
+    """The gradient noise at the photo's full resolution over a blade-frame band (a ribbon along an
+    edge is mostly edge and cannot tell it), sampled and smoothed as ``rectify`` does."""
+    d = 1.0 / ppm
+    xs = np.arange(x0, x1 + 1e-9, d)
+    ys = np.arange(y0, y1 + 1e-9, d)
+    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    img = cv2.warpPerspective(gray, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
+    return _noise(np.gradient(img, d, axis=0))
+
+
+def _smooth_slope(y: np.ndarray, x: np.ndarray, ppm: float) -> np.ndarray:
+    """dy/dx (n,) of a traced curve, averaged over ``SLOPE_SMOOTH_MM`` (its steps are rows)."""
+    n = max(1, int(round(SLOPE_SMOOTH_MM * ppm)))
+    m = np.gradient(y, x) if len(y) > 1 else np.zeros(len(y))
+    if len(m) > n:
+        m = np.convolve(np.pad(m, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
+    return m
 
 
 def _shift_rows(a: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -167,11 +241,7 @@ class EdgeSearch:
     def at_slope(self, y: np.ndarray) -> EdgeSearch:
         """The same search with every column's wall at the slope of a traced curve y (C,) mm,
         smoothed over ``SLOPE_SMOOTH_MM``, instead of at the path's step."""
-        n = max(1, int(round(SLOPE_SMOOTH_MM * self.raster.ppm)))
-        m = np.gradient(y, self.raster.x) if len(y) > 1 else np.zeros(len(y))
-        if len(m) > n:
-            m = np.convolve(np.pad(m, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
-        S, A = self.build(np.clip(m, -MAX_SLOPE, MAX_SLOPE))
+        S, A = self.build(np.clip(_smooth_slope(y, self.raster.x, self.raster.ppm), -MAX_SLOPE, MAX_SLOPE))
         return EdgeSearch(self.raster, self.shifts, S, self.wall, self.out, self.split, A, self.outline, self.build)
 
     def wall_edge(self, y: np.ndarray) -> np.ndarray:
@@ -217,7 +287,16 @@ class EdgeSearch:
         pol = np.where(rows < R, 1.0, -1.0)
         phys = np.where(rows < R, rows, rows - R - (K + 1))
         pmain = float(np.sign(np.sum(pol)) or 1.0)
-        return Trace(self.raster.x, self._subrow(phys), sup, margin, pmain, score)
+        return Trace(self.raster.x, self._subrow(phys), sup, margin, pmain, score, polarities=pol)
+
+    def solve_near(self, polarity: np.ndarray) -> np.ndarray:
+        """y (C,) mm of the best path of a ribbon's search (``edge_search``'s ``near``), with
+        the polarity (C,) +-1 per column of the path it follows."""
+        inside = np.flatnonzero(np.abs(self.raster.y) <= CORRIDOR_PX / self.raster.ppm + 1e-9)
+        r0, r1 = int(inside[0]), int(inside[-1]) + 1  # the corridor: no path beyond it
+        S = np.where((polarity > 0)[None, :, None], self.S[1.0][:, :, r0:r1], self.S[-1.0][:, :, r0:r1])
+        rows, _, _, _ = _solve(S, self.shifts, None, margins=False)
+        return self._subrow(rows + r0)
 
     def inner_edge(self, y: np.ndarray) -> np.ndarray:
         """(C,) bool: a clear step edge lies ``INNER_PX`` rows inside a path y (C,) mm, towards
@@ -252,7 +331,8 @@ class EdgeSearch:
 
     def _subrow(self, rows: np.ndarray) -> np.ndarray:
         """y (C,) mm of a path with each row moved to its gradient crest's sub-row position."""
-        y = self.raster.y[rows]
+        centre = self.raster.centre if self.raster.centre is not None else 0.0
+        y = self.raster.y[rows] + centre
         if self.A is None or len(rows) < 3:
             return y
         R = self.A.shape[2]
@@ -265,7 +345,7 @@ class EdgeSearch:
         frac = np.where(den < -1e-9, 0.5 * (a0 - a2) / np.where(den < -1e-9, den, -1.0), 0.0)
         frac = np.clip(frac, -0.5, 0.5)
         d = self.raster.y[1] - self.raster.y[0]
-        y = self.raster.y[r] + frac * d
+        y = self.raster.y[r] + frac * d + centre
         # a lone column off its neighbours (a noise crest beside a faint edge) is not the edge:
         # a 3-point median removes it and leaves every monotone run, and so every flank, as it is
         y[1:-1] = np.median(np.stack([y[:-2], y[1:-1], y[2:]]), axis=0)
@@ -284,6 +364,7 @@ def edge_search(
     split_x: float | None = None,
     depth_beyond: float | None = None,
     open_tip: bool = False,
+    near: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
 
@@ -295,6 +376,10 @@ def edge_search(
     ``face`` +1 where the key's face lies above the curve (+y), -1 below; ``wall_depth`` mm: the
     height of the wall under the curve (blade thickness, or a groove's depth). The support is
     computed for both polarities (face brighter than what lies beyond it, +1, or darker, -1).
+
+    ``near`` (x, y) mm: a path found on the halved raster of a sharp photo; the search is then at
+    the photo's full resolution in a ribbon along it, the path kept within ``CORRIDOR_PX`` of it,
+    with the walls at its slope (``EdgeSearch.solve_near``).
     """
     x0, x1 = x_range if x_range is not None else (0.0, blank.length)
     size = (gray.shape[1], gray.shape[0])
@@ -319,18 +404,42 @@ def edge_search(
     reach = float(np.max(np.abs(dxw) * MAX_SLOPE + np.abs(dyw))) + 3.0 / ppm
     lo = band[0] - (reach if out < 0 else 0.0) - 4.0 / ppm
     hi = band[1] + (reach if out > 0 else 0.0) + 4.0 / ppm
-    ras = rectify(gray, H, ppm, x0, x1, lo, hi)
+    slope0 = None
+    if near is None:
+        ras = rectify(gray, H, ppm, x0, x1, lo, hi)
+        yabs = ras.y[None, :]
+    else:
+        xs = np.arange(x0, x1 + 1e-9, 1.0 / ppm)
+        centre = np.interp(xs, near[0], near[1])
+        slope0 = np.clip(_smooth_slope(centre, xs, ppm), -MAX_SLOPE, MAX_SLOPE)
+        # the rows the support looks at: the wall's far edge at the path's slope, or a face edge
+        # inside a far edge up to the wall's width and the camera's error (``_inner_copy``)
+        wall0 = np.abs(np.interp(xs, xc, dyw) - slope0 * np.interp(xs, xc, dxw))
+        half = CORRIDOR_PX / ppm + float(np.max(wall0)) + WALL_ERR_FRAC * float(np.max(norm)) + 4.0 / ppm
+        ras = ribbon(gray, H, ppm, xs, centre, half, full_noise(gray, H, ppm, x0, x1, lo, hi))
+        yabs = centre[:, None] + ras.y[None, :]
     C, R = ras.gx.shape
     d = 1.0 / ras.ppm
+    # the path's own slope in the blade frame, per column, for a path taking each shift (a ribbon's
+    # rows follow its centre path: a shift there is a rise relative to it)
+    base_slope = np.zeros((C, 1)) if slope0 is None else slope0[:, None]
+    # the rows a path may take (all, or a ribbon's corridor)
+    path_rows = slice(0, R) if near is None else slice(*np.flatnonzero(np.abs(ras.y) <= CORRIDOR_PX / ppm)[[0, -1]] + [0, 1])
     Dx, Dy = np.interp(ras.x, xc, dxw), np.interp(ras.x, xc, dyw)
     # beyond the split the table shows through the groove: its shade against the face is anything
     through = ras.x >= split_x if split_x is not None else np.zeros(len(ras.x), bool)
     if open_tip:
         through |= ras.x >= blank.length - abs(dxw[-1]) - 0.3
-    in_band = (ras.y >= band[0]) & (ras.y <= band[1])
-    near_ward = np.zeros(R, bool)
+    in_band = (yabs >= band[0]) & (yabs <= band[1])
+    near_ward = np.zeros(yabs.shape, bool)
     for yw in warding_lines(blank):
-        near_ward |= np.abs(ras.y - yw) <= WARDING_PX / ppm
+        near_ward |= np.abs(yabs - yw) <= WARDING_PX / ppm
+    # rows where a face edge can lie inside a path (a far edge): in the band, off the blade's outline
+    inner_ok = np.broadcast_to(in_band, (C, R)).copy()
+    for yo in (0.0, blank.width):
+        inner_ok &= np.abs(yabs - yo) > OUTLINE_CLEAR_PX / ras.ppm
+    if near is not None:  # the path itself stays in the corridor
+        in_band = in_band & (np.abs(ras.y) <= CORRIDOR_PX / ppm)[None, :]
     K = int(np.floor(MAX_SLOPE + 1e-9))
     shifts = np.arange(-K, K + 1)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
@@ -339,7 +448,8 @@ def edge_search(
         """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
         S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
         A = np.empty((len(shifts), C, R), np.float32)
-        for k, m in enumerate(shifts.astype(float)):
+        for k, rise in enumerate(shifts.astype(float)):
+            m = rise + base_slope  # (C, 1)
             gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
             a = np.abs(gn)
             A[k] = a
@@ -361,25 +471,56 @@ def edge_search(
             # mm along y where the wall's far edge lies, at the edge's slope: the path's step, or the
             # traced curve's own smoothed slope (``slope``, a second pass: a flank of slope 0.6
             # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
-            wall = Dy - (m if slope is None else slope) * Dx
+            wall = Dy - (m[:, 0] if slope is None else slope) * Dx
             visible = out * wall > WALL_MIN_PX / ppm
             bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+            shadowed = None
+            if slope is not None and near is not None:
+                reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
+                flat_ward = (np.abs(m) <= WARDING_MAX_SLOPE) & near_ward
+                shadowed = _inner_copy(a, crest & ras.step & inner_ok & ~flat_ward,
+                                       ras.noise, np.full(C, INNER_PX[0]), reach.astype(int), -out, path_rows)
             for pol in (1.0, -1.0):
                 # Where the wall shows, the face edge is against the wall, whose shade is anything.
                 s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
                 s = np.minimum(s, SUPPORT_CAP)
                 s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
-                if abs(m) <= WARDING_MAX_SLOPE and near_ward.any():
-                    s[:, near_ward] = 0.0
-                s[:, ~in_band] = -1e3
+                if shadowed is not None:
+                    s = np.where(shadowed, 0.0, s)
+                s = np.where((np.abs(m) <= WARDING_MAX_SLOPE) & near_ward, 0.0, s)
+                s = np.where(in_band, s, -1e3).astype(np.float32)
                 S[pol][k] = s
         return S, A
 
-    S, A = build(None)
+    S, A = build(slope0)
     split = int(np.searchsorted(ras.x, split_x)) if split_x is not None else None
     # the blade's straight outer edges, except the one this curve is cut into
     outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
     return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline, build)
+
+
+def _inner_copy(a: np.ndarray, crest: np.ndarray, noise: float, lo_j: np.ndarray, hi_j: np.ndarray,
+                inward: float, rows: slice | None = None) -> np.ndarray:
+    """(C, R) bool: a clear step edge (``crest``) lies ``lo_j`` to ``hi_j`` (C,) rows inside each
+    raster point, towards the face (``inward`` +1: +y), at least ``INNER_SNR`` and
+    ``INNER_RATIO`` of the point's own edge: the point is then at most a wall's far edge, the
+    inner one its face edge. (The two edges part the wall's shade from the face's and from the
+    floor's, of the same metal and light: alike in contrast. A scratch on the face is much fainter.)
+    Only the points in ``rows`` (the rows a path may take; all by default) are judged."""
+    C, R = a.shape
+    r0, r1 = (0, R) if rows is None else (rows.start, rows.stop)
+    strong = np.where(crest & (a >= INNER_SNR * noise), a, 0.0).astype(np.float32)
+    inner = np.zeros((C, r1 - r0), np.float32)
+    for j in range(max(1, int(np.min(lo_j, initial=1))), min(int(np.max(hi_j, initial=0)), R - 1) + 1):
+        src = np.arange(r0, r1) + int(inward) * j  # the rows j inside the judged ones
+        valid = (src >= 0) & (src < R)
+        if not valid.any():
+            continue
+        cols = ((lo_j <= j) & (hi_j >= j))[:, None]
+        np.maximum(inner, np.where(cols & valid[None, :], strong[:, np.clip(src, 0, R - 1)], 0.0), out=inner)
+    found = np.zeros((C, R), bool)
+    found[:, r0:r1] = (inner > 0) & (inner >= INNER_RATIO * a[:, r0:r1])
+    return found
 
 
 def _forward(S: np.ndarray, shifts: np.ndarray, bias: np.ndarray | None,
