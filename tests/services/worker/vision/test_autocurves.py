@@ -18,11 +18,12 @@ from services.worker.vision.autocurves import (
     bridge_gaps,
     curve_band,
     trace_curves,
+    wall_depth,
 )
 from services.worker.vision.confidence import LOW
 from services.worker.vision.edges import homography, to_gray
-from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
-from services.worker.vision.trace import warding_lines
+from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
+from services.worker.vision.trace import CORRIDOR_PX, edge_search, ribbon, warding_lines
 from shared.schemas.annotations import Annotations
 from shared.schemas.blank import Cut
 from tests.services.worker.reconstruct.conftest import seeded_blanks
@@ -230,3 +231,50 @@ def test_ends_the_photo_cannot_pin_to_3_5_px_score_below_the_review_threshold(mo
     assert all(meta["end_spread_px"] < 2.0 and meta["confidence"] >= LOW for _, meta in gentle.values())
     bent = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=9.0, blank="TRK-A")  # ~3.8 px
     assert all(3.4 < meta["end_spread_px"] < 4.2 and meta["confidence"] < LOW for _, meta in bent.values())
+
+
+def _narrow_wall_photo(blank, ppm: float, wall_px: float, seed: int = 3):
+    """A sharp photo of a track's upper curve y = 5 + 0.25 sin(x / 2) mm over a visible wall
+    ``wall_px`` wide (face 150 above, wall 100, groove floor 50), blurred by 1 px, with noise."""
+    pad = 60
+    H = np.array([[ppm, 0.0, pad], [0.0, ppm, pad], [0.0, 0.0, 1.0]])
+    yy, xx = np.mgrid[0:int(blank.width * ppm) + 2 * pad, 0:int(blank.length * ppm) + 2 * pad]
+    xm, ym = (xx - pad) / ppm, (yy - pad) / ppm
+    edge = 5.0 + 0.25 * np.sin(xm / 2)
+    img = np.where(ym >= edge, 150.0, np.where(ym >= edge - wall_px / ppm, 100.0, 50.0)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + np.random.default_rng(seed).normal(0, 2.0, img.shape).astype(np.float32)
+    return img, H
+
+
+def test_a_ribbon_along_a_path_measures_the_blade_frames_gradient():
+    blank = BLANKS["TRK-A"]
+    img, H = _narrow_wall_photo(blank, 45.0, 0.0)
+    x = np.arange(2.0, 20.0, 1 / 45.0)
+    centre = 5.0 + 0.25 * np.sin(x / 2) + 1.0 / 45.0  # a pixel off the edge
+    ras = ribbon(img, H, 45.0, x, centre, 8 / 45.0, 2.0)
+    slope = 0.125 * np.cos(x / 2)
+    a = np.abs(ras.gy - slope[:, None] * ras.gx)  # across the edge
+    peak = ras.y[np.argmax(a, axis=1)] * 45.0
+    assert np.median(np.abs(peak + 1.0)) <= 0.5  # the edge where it is, in the ribbon's rows
+    c = np.arange(len(x)), np.argmax(a, axis=1)
+    # the blade frame's gradient is normal to the edge, gx = -slope gy (the ribbon's own derivative
+    # along its sheared columns is about 0 here: it follows the edge)
+    gx, gys = ras.gx[c], ras.gy[c] * slope
+    assert abs(np.sum(gx * gys) / np.sum(gys * gys) + 1.0) < 0.15
+
+
+def test_a_sharp_photos_path_is_placed_again_on_the_face_edge_not_a_narrow_walls_far_edge():
+    """A wall 4 px wide under a track's upper curve: on the halved raster its two alike edges
+    (face | wall, wall | floor) blur into one crest between them. Along that path, at full
+    resolution, the search takes the face edge, the inner of the two."""
+    blank, ppm = BLANKS["TRK-A"], 45.0
+    img, H = _narrow_wall_photo(blank, ppm, 4.0)
+    x = np.arange(1.0, blank.length - 1.0, 0.05)
+    true = 5.0 + 0.25 * np.sin(x / 2)
+    for off_px in (-2.0, -4.0, 1.0):  # between the edges, on the far edge, just inside the face
+        es = edge_search(img, H, ppm, blank, curve_band(blank, "upper"), face_side(blank, "upper"),
+                         wall_depth(blank), (1.0, blank.length - 1.0), near=(x, true + off_px / ppm))
+        y = es.solve_near(np.ones(len(es.raster.x)))
+        err = (y - np.interp(es.raster.x, x, true)) * ppm
+        assert np.max(np.abs(err)) < 1.5 and np.median(np.abs(err)) < 0.35, off_px  # the far edge is 4 px out
+        assert np.max(np.abs(y - np.interp(es.raster.x, x, true + off_px / ppm))) * ppm <= CORRIDOR_PX + 1e-6
