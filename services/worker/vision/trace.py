@@ -60,6 +60,7 @@ MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this
 # half the wall). The path is traced again at the photo's full resolution within CORRIDOR_PX of it
 # (a wall of up to twice that: the halved path lies between its two edges), in a ribbon along it.
 CORRIDOR_PX = 6.0
+RIBBON_RISE = 1  # rows per column a path in the ribbon may rise against the traced path's (smoothed) slope
 # A wall's far edge is the face edge's translated copy, always outwards of it: a path with a clear
 # parallel step edge inside it (INNER_SNR, and INNER_RATIO of the path's own: the two edges part the
 # wall's shade from the face's and from the floor's, of the same metal under the same light, so they
@@ -136,14 +137,14 @@ def _step_edges(img: np.ndarray) -> np.ndarray:
     return np.abs(hi - lo) >= STEP_MONOTONE * (np.abs(hi - img) + np.abs(img - lo))
 
 
-def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: np.ndarray, half: float,
-           noise: float) -> Raster:
+def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: np.ndarray,
+           span: tuple[float, float], noise: float) -> Raster:
     """The photo at its full resolution in a ribbon along a path ``centre`` (C,) mm at ``x``: row i
-    of column j is the blade point (x[j], centre[j] + y[i]), y from -``half`` to ``half`` mm a pixel
-    apart. Its gradients are the blade frame's (the ribbon is sheared along the path's slope);
+    of column j is the blade point (x[j], centre[j] + y[i]), y from ``span[0]`` to ``span[1]`` mm
+    (a pixel apart, 0 among them). Its gradients are the blade frame's (the ribbon is sheared along the path's slope);
     ``noise`` is the full-resolution gradient noise (a ribbon along an edge is mostly edge)."""
     d = 1.0 / ppm
-    offs = np.arange(-half, half + 1e-9, d)
+    offs = np.arange(np.ceil(span[0] / d - 1e-9), np.floor(span[1] / d + 1e-9) + 1) * d
     pts = np.column_stack([np.repeat(x, len(offs)), (centre[:, None] + offs[None, :]).ravel()])
     px = apply_h(H, pts).reshape(len(x), len(offs), 2).astype(np.float32)
     img = cv2.remap(np.asarray(gray, np.float32), px[..., 0], px[..., 1], cv2.INTER_LINEAR,
@@ -216,9 +217,11 @@ def _smooth_slope(y: np.ndarray, x: np.ndarray, ppm: float) -> np.ndarray:
     return m
 
 
-def _shift_rows(a: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """a[c, r + s[c]] (0 beyond the raster), for a per-column integer shift s (C,)."""
-    r = np.arange(a.shape[1])[None, :] + s[:, None]
+def _shift_rows(a: np.ndarray, s: np.ndarray, rows: slice | None = None) -> np.ndarray:
+    """a[c, r + s[c]] (0 beyond the raster), for a per-column integer shift s (C,), at the rows r
+    in ``rows`` (all by default)."""
+    r0, r1 = (0, a.shape[1]) if rows is None else (rows.start, rows.stop)
+    r = np.arange(r0, r1)[None, :] + s[:, None]
     valid = (r >= 0) & (r < a.shape[1])
     out = np.take_along_axis(a, np.clip(r, 0, a.shape[1] - 1), axis=1)
     return np.where(valid, out, 0.0)
@@ -412,11 +415,13 @@ def edge_search(
         xs = np.arange(x0, x1 + 1e-9, 1.0 / ppm)
         centre = np.interp(xs, near[0], near[1])
         slope0 = np.clip(_smooth_slope(centre, xs, ppm), -MAX_SLOPE, MAX_SLOPE)
-        # the rows the support looks at: the wall's far edge at the path's slope, or a face edge
-        # inside a far edge up to the wall's width and the camera's error (``_inner_copy``)
-        wall0 = np.abs(np.interp(xs, xc, dyw) - slope0 * np.interp(xs, xc, dxw))
-        half = CORRIDOR_PX / ppm + float(np.max(wall0)) + WALL_ERR_FRAC * float(np.max(norm)) + 4.0 / ppm
-        ras = ribbon(gray, H, ppm, xs, centre, half, full_noise(gray, H, ppm, x0, x1, lo, hi))
+        # the rows the support looks at: outwards the wall's far edge at the path's slope; inwards a
+        # face edge inside a far edge, up to the wall's width and the camera's error (``_inner_copy``)
+        wall0 = float(np.max(np.abs(np.interp(xs, xc, dyw) - slope0 * np.interp(xs, xc, dxw))))
+        outwards = CORRIDOR_PX / ppm + wall0 + 4.0 / ppm
+        inwards = CORRIDOR_PX / ppm + wall0 + WALL_ERR_FRAC * float(np.max(norm)) + 4.0 / ppm
+        span = (-outwards, inwards) if out < 0 else (-inwards, outwards)
+        ras = ribbon(gray, H, ppm, xs, centre, span, full_noise(gray, H, ppm, x0, x1, lo, hi))
         yabs = centre[:, None] + ras.y[None, :]
     C, R = ras.gx.shape
     d = 1.0 / ras.ppm
@@ -440,14 +445,17 @@ def edge_search(
         inner_ok &= np.abs(yabs - yo) > OUTLINE_CLEAR_PX / ras.ppm
     if near is not None:  # the path itself stays in the corridor
         in_band = in_band & (np.abs(ras.y) <= CORRIDOR_PX / ppm)[None, :]
-    K = int(np.floor(MAX_SLOPE + 1e-9))
+    # a ribbon's rows follow the traced path's slope: a path there only departs from it gently
+    K = int(np.floor(MAX_SLOPE + 1e-9)) if near is None else RIBBON_RISE
     shifts = np.arange(-K, K + 1)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
 
     def build(slope: np.ndarray | None) -> tuple[dict, np.ndarray]:
         """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
-        S = {1.0: np.empty((len(shifts), C, R), np.float32), -1.0: np.empty((len(shifts), C, R), np.float32)}
+        S = {1.0: np.full((len(shifts), C, R), -1e3, np.float32), -1.0: np.full((len(shifts), C, R), -1e3, np.float32)}
         A = np.empty((len(shifts), C, R), np.float32)
+        rs = path_rows  # a path's support is only needed where it may go; the rest of a ribbon is context
+        along = (steep_ok & ras.step)[:, rs]
         for k, rise in enumerate(shifts.astype(float)):
             m = rise + base_slope  # (C, 1)
             gn = (ras.gy - m * ras.gx) / np.sqrt(1 + m * m)  # gradient along the path's +y normal
@@ -459,8 +467,7 @@ def edge_search(
             crest[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:])
             # ... and only an edge running along the path: one crossing it at a slant (the floor's
             # end at a groove's tip, a warding band meeting a flank) is not this curve.
-            along = steep_ok & ras.step
-            toward = np.where(crest & along, face * gn / ras.noise, 0.0)  # > 0: brighter towards the face
+            toward = np.where(crest[:, rs] & along, face * gn[:, rs] / ras.noise, 0.0)  # > 0: brighter towards the face
             # The wall's far edge: its position follows from an estimated camera, so it is credited
             # anywhere within a pixel or two of where it is expected. Only its crest counts (its
             # blurred flank would credit the far edge itself, a wall's width out, with its own
@@ -473,13 +480,13 @@ def edge_search(
             # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
             wall = Dy - (m[:, 0] if slope is None else slope) * Dx
             visible = out * wall > WALL_MIN_PX / ppm
-            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int)), 0.0)
+            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int), rs), 0.0)
             shadowed = None
             if slope is not None and near is not None:
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
                 flat_ward = (np.abs(m) <= WARDING_MAX_SLOPE) & near_ward
                 shadowed = _inner_copy(a, crest & ras.step & inner_ok & ~flat_ward,
-                                       ras.noise, np.full(C, INNER_PX[0]), reach.astype(int), -out, path_rows)
+                                       ras.noise, np.full(C, INNER_PX[0]), reach.astype(int), -out, rs)[:, rs]
             for pol in (1.0, -1.0):
                 # Where the wall shows, the face edge is against the wall, whose shade is anything.
                 s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
@@ -487,9 +494,8 @@ def edge_search(
                 s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
                 if shadowed is not None:
                     s = np.where(shadowed, 0.0, s)
-                s = np.where((np.abs(m) <= WARDING_MAX_SLOPE) & near_ward, 0.0, s)
-                s = np.where(in_band, s, -1e3).astype(np.float32)
-                S[pol][k] = s
+                s = np.where((np.abs(m) <= WARDING_MAX_SLOPE) & near_ward[:, rs], 0.0, s)
+                S[pol][k][:, rs] = np.where(in_band[:, rs], s, -1e3)
         return S, A
 
     S, A = build(slope0)

@@ -251,7 +251,7 @@ def test_a_ribbon_along_a_path_measures_the_blade_frames_gradient():
     img, H = _narrow_wall_photo(blank, 45.0, 0.0)
     x = np.arange(2.0, 20.0, 1 / 45.0)
     centre = 5.0 + 0.25 * np.sin(x / 2) + 1.0 / 45.0  # a pixel off the edge
-    ras = ribbon(img, H, 45.0, x, centre, 8 / 45.0, 2.0)
+    ras = ribbon(img, H, 45.0, x, centre, (-8 / 45.0, 8 / 45.0), 2.0)
     slope = 0.125 * np.cos(x / 2)
     a = np.abs(ras.gy - slope[:, None] * ras.gx)  # across the edge
     peak = ras.y[np.argmax(a, axis=1)] * 45.0
