@@ -69,7 +69,7 @@ RIBBON_RISE = 1  # rows per column a path in the ribbon may rise against the tra
 # parallax by that much: 3 rows predicted where the far edge is 10 away, at 13 degrees of tilt), is
 # on the far edge, and gets no support there. Applied only in the full-resolution ribbon (on the
 # halved raster the two crests of a narrow wall are one; applied in a halved raster's passes it
-# made them agree where they should part, and lost flags: reports/trace2).
+# made them agree where they should part, and lost flags: docs/vision.md, round 5).
 INNER_RATIO = 0.5
 WALL_ERR_FRAC = 0.5
 
