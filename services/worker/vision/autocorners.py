@@ -223,12 +223,13 @@ SIDES = ("lower", "upper", "tip", "shoulder")
 CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))  # O, P, R, Q
 
 
-def _camera_lines(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng,
+def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.BladeModel, ratio: float, rng,
                   names: tuple[str, ...], reach: float) -> tuple[np.ndarray, float]:
-    """Of the outlines made by replacing one of the lines ``names`` with a straight edge of the
-    photo within ``reach`` px of it, the one a centred camera fits best: (outline, camera cost)."""
+    """Of ``quad`` (camera cost ``cost``) and the outlines made by replacing one of its lines
+    ``names`` with a straight edge of the photo within ``reach`` px of it, the one a centred
+    camera fits best: (outline, camera cost)."""
     size = (gray.shape[1], gray.shape[0])
-    best_cost = float(camera_check.camera_costs(quad[None], size, ratio)[0])
+    best_cost = cost
     w = float(np.hypot(*(quad[3] - quad[0])))
     lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
     best = quad
@@ -261,11 +262,11 @@ def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel
     shadow): keep three lines, find the photo's straight edges over a wide band around the
     fourth, and take the one with which some lens sees the blank's aspect, square. An outline
     the camera already believes, or one no single edge repairs, is kept."""
-    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    cost = float(camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0])
     if cost <= CAMERA_OK:
         return quad
     w = float(np.hypot(*(quad[3] - quad[0])))
-    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, SIDES, CAMERA_REACH * w)
+    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, SIDES, CAMERA_REACH * w)
     return new if new_cost <= CAMERA_OK else quad
 
 
@@ -274,11 +275,11 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
     right outline does not show: where it does, try the straight edges just beside the ends and
     keep one with which the camera fits clearly better."""
-    cost = camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0]
+    cost = float(camera_check.camera_costs(quad[None], (gray.shape[1], gray.shape[0]), ratio)[0])
     if cost <= ENDS_COST:
         return quad
     ln = float(np.hypot(*(quad[1] - quad[0])))
-    new, new_cost = _camera_lines(gray, quad, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
+    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 

@@ -33,34 +33,40 @@ class CameraFit:
     f: float  # the focal length (of the photo's long side) that fits the blank best
 
 
+def _lens_fits(quads: np.ndarray, size: tuple[int, int], ratio: float):
+    """Per outline (n, 4, 2) px and lens (F_STEPS focal lengths of the long side ``fs``): the
+    implied length:width, its |log| error from ``ratio``, the sides' |cos| in camera space and
+    the cost (aspect error / RATIO_TOL)² + (skew / SKEW_TOL)² (inf where degenerate)."""
+    src = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
+    Hs = np.full((len(quads), 3, 3), np.nan)
+    for i, q in enumerate(quads):
+        try:
+            Hs[i] = cv2.getPerspectiveTransform(src, np.float32(q))
+        except cv2.error:
+            continue
+    cx, cy = (size[0] - 1) / 2, (size[1] - 1) / 2
+    fs = np.geomspace(*F_RANGE, F_STEPS) * float(max(size))
+    # K(f)^-1 H: rows 0 and 1 are (h - c h2) / f, row 2 is h2; its first two columns are the sides
+    h0, h1, h2 = Hs[:, 0, None, :2], Hs[:, 1, None, :2], Hs[:, 2, None, :2]  # (n, 1, 2)
+    g = np.stack([(h0 - cx * h2) / fs[None, :, None], (h1 - cy * h2) / fs[None, :, None],
+                  np.broadcast_to(h2, h0.shape[:1] + (len(fs), 2))], axis=-1)  # (n, f, column, xyz)
+    n1, n2 = np.linalg.norm(g[:, :, 0], axis=-1), np.linalg.norm(g[:, :, 1], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        implied = n1 / n2
+        c = np.abs(np.sum(g[:, :, 0] * g[:, :, 1], axis=-1)) / (n1 * n2)
+        e = np.abs(np.log(implied / ratio))
+        cost = (e / RATIO_TOL) ** 2 + (c / SKEW_TOL) ** 2
+    return fs / float(max(size)), implied, e, c, np.where(np.isfinite(cost), cost, np.inf)
+
+
 def camera_fit(quad: np.ndarray, size: tuple[int, int], ratio: float) -> CameraFit | None:
     """The outline's aspect and squareness under the lens that fits ``ratio`` (the blank's
     length:width) best; ``size`` (w, h) px; None if degenerate."""
-    src = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
-    try:
-        H = cv2.getPerspectiveTransform(src, np.float32(quad)).astype(float)
-    except cv2.error:
+    f, implied, e, c, cost = _lens_fits(np.asarray(quad, float)[None], size, ratio)
+    k = int(np.argmin(cost[0]))
+    if not np.isfinite(cost[0, k]):
         return None
-    if not np.all(np.isfinite(H)):
-        return None
-    cx, cy = (size[0] - 1) / 2, (size[1] - 1) / 2
-    side = float(max(size))
-    fs = np.geomspace(*F_RANGE, F_STEPS) * side
-    # K(f)^-1 H: rows 0 and 1 are (h - c h2) / f, row 2 is h2
-    h0, h1, h2 = H
-    best = None
-    for f in fs:
-        G = np.stack([(h0 - cx * h2) / f, (h1 - cy * h2) / f, h2])
-        g1, g2 = G[:, 0], G[:, 1]
-        n1, n2 = float(np.linalg.norm(g1)), float(np.linalg.norm(g2))
-        if n1 <= 0 or n2 <= 0:
-            continue
-        c = abs(float(g1 @ g2)) / (n1 * n2)
-        e = abs(float(np.log(n1 / n2 / ratio)))
-        cost = (e / RATIO_TOL) ** 2 + (c / SKEW_TOL) ** 2
-        if best is None or cost < best[0]:
-            best = (cost, CameraFit(ratio=n1 / n2, ratio_err=e, skew=c, f=f / side))
-    return None if best is None else best[1]
+    return CameraFit(ratio=float(implied[0, k]), ratio_err=float(e[0, k]), skew=float(c[0, k]), f=float(f[k]))
 
 
 def camera_trust(fit: CameraFit | None) -> float:
@@ -71,25 +77,6 @@ def camera_trust(fit: CameraFit | None) -> float:
 
 
 def camera_costs(quads: np.ndarray, size: tuple[int, int], ratio: float) -> np.ndarray:
-    """Per outline (n, 4, 2) px, ``camera_fit``'s cost under its best lens: (aspect error /
-    RATIO_TOL)² + (skew / SKEW_TOL)² (0: the blank's rectangle exactly; inf: degenerate).
-    Vectorised over outlines and lenses, for searching the outlines a camera allows."""
-    src = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
-    Hs = np.full((len(quads), 3, 3), np.nan)
-    for i, q in enumerate(quads):
-        try:
-            Hs[i] = cv2.getPerspectiveTransform(src, np.float32(q))
-        except cv2.error:
-            continue
-    cx, cy = (size[0] - 1) / 2, (size[1] - 1) / 2
-    fs = np.geomspace(*F_RANGE, F_STEPS) * float(max(size))
-    h0, h1, h2 = Hs[:, 0, None, :2], Hs[:, 1, None, :2], Hs[:, 2, None, :2]  # (n, 1, 2): columns 1, 2
-    g = np.stack([(h0 - cx * h2) / fs[None, :, None], (h1 - cy * h2) / fs[None, :, None],
-                  np.broadcast_to(h2, h0.shape[:1] + (len(fs), 2))], axis=-1)  # (n, f, column, xyz)
-    n1, n2 = np.linalg.norm(g[:, :, 0], axis=-1), np.linalg.norm(g[:, :, 1], axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.abs(np.sum(g[:, :, 0] * g[:, :, 1], axis=-1)) / (n1 * n2)
-        e = np.abs(np.log(n1 / n2 / ratio))
-        cost = (e / RATIO_TOL) ** 2 + (c / SKEW_TOL) ** 2
-    cost = np.where(np.isfinite(cost), cost, np.inf)
-    return cost.min(axis=1)
+    """Per outline (n, 4, 2) px, ``camera_fit``'s cost under its best lens (0: the blank's
+    rectangle exactly; inf: degenerate), for searching the outlines a camera allows."""
+    return _lens_fits(np.asarray(quads, float), size, ratio)[4].min(axis=1)
