@@ -148,7 +148,7 @@ def review_story(sub, base: str, job: dict) -> None:
     sub.goto(f"{base}/jobs/{job_id}")
     sub.wait_for_selector("#confirm-review")
     sub.click("#confirm-review")
-    sub.wait_for_function("!['Review'].includes(document.querySelector('#job-status').textContent)", timeout=30_000)
+    sub.wait_for_function("document.querySelector('#job-status') && !['Review'].includes(document.querySelector('#job-status')?.textContent)", timeout=30_000)
 
 
 def test_dashboard_story(server, photo, browser):
@@ -207,7 +207,7 @@ def test_dashboard_story(server, photo, browser):
     sub.wait_for_url(re.compile(r"/jobs/[0-9a-zA-Z_-]+$"), timeout=30_000)
     job_id = sub.url.rsplit("/", 1)[1]
     sub.wait_for_selector("#job-status", timeout=30_000)
-    sub.wait_for_function("['Review', 'Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
+    sub.wait_for_function("['Review', 'Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status')?.textContent)",
                           timeout=240_000)
     status = text_of(sub, "#job-status")
     client = Api(base, tokens["submitter"])
@@ -216,7 +216,7 @@ def test_dashboard_story(server, photo, browser):
     assert (status == "Review") == (job["status"] == "review"), (status, job["status"])
     if status == "Review":  # the photo did not confirm every click: a person looks
         review_story(sub, base, job)
-        sub.wait_for_function("['Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status').textContent)",
+        sub.wait_for_function("['Ready', 'Failed', 'Cancelled'].includes(document.querySelector('#job-status')?.textContent)",
                               timeout=240_000)
         status = text_of(sub, "#job-status")
     assert status == "Ready", f"the job ended {status}: {text_of(sub, '.job-error')}"
@@ -388,7 +388,7 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
 
         # Keyprint's own corners are not sure enough today: the job waits; the person corrects it
         # (here: submits the pre-filled suggestion as their correction) and it runs again
-        page.wait_for_function("['Review', 'Ready', 'Failed'].includes(document.querySelector('#job-status').textContent)",
+        page.wait_for_function("['Review', 'Ready', 'Failed'].includes(document.querySelector('#job-status')?.textContent)",
                                timeout=180_000)
         if text_of(page, "#job-status") == "Review":
             assert "found without clicks: corners and curves" in text_of(page, "#review-why")
@@ -404,7 +404,7 @@ def test_a_submitter_leaves_the_marks_to_keyprint_where_the_blank_allows_it(serv
             held = actions.index("status:reconstructing->review")
             assert actions[held + 1:held + 4] == ["correct", "status:submitted->reconstructing",
                                                   "status:reconstructing->slicing"], actions
-            page.wait_for_function("document.querySelector('#job-status').textContent === 'Ready'", timeout=30_000)
+            page.wait_for_function("document.querySelector('#job-status')?.textContent === 'Ready'", timeout=30_000)
     finally:
         client.close()
     assert page.locator("#confirmed-marks").count() == 0  # a submitter cannot skip the review
