@@ -69,6 +69,7 @@ MERGE_PX = 3.0  # clicks closer than this are one vertex
 KINK_CLEAR_PX = 1.5  # no profile this close to a vertex: the blur rounds a kink
 EDGE_SIGMA_PX = 0.35  # an edge's position on one profile, px (blur, noise, JPEG)
 SNR_CAP = 12.0  # an edge this clear counts fully; a glint cannot outvote a flank
+PATH_SIGMA_PX = 0.5  # a milled track's path: how much its curvature may change from click to click (scaled to px)
 FIT_GATES_PX = (3.0, 2.0, 1.2)  # the candidates' distance gates, widest first
 MIN_SUPPORT = 0.4  # a segment with fewer of its profiles on the fitted line is weak
 CLEAR_SNR = 5.0  # ... and one whose edge is fainter than this on average
@@ -491,7 +492,27 @@ def _segment_samples(v: np.ndarray, ds: float, clear: float) -> tuple[np.ndarray
     return np.concatenate(pts), np.concatenate(nrm), np.concatenate(seg), np.concatenate(par)
 
 
-def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GATES_PX, moved=None):
+def path_roughness(v_px: np.ndarray) -> np.ndarray:
+    """(k - 3, k) linear map from a polyline's vertices (one coordinate, px) to how its
+    curvature vector changes from vertex to vertex, scaled to px: zero on a straight line
+    whatever the spacing of the vertices, nearly so on an arc (the normal's own turn reads about
+    h^3 / R^2 for vertices h apart on a radius R: 0.1-0.3 px for a track's bends).
+
+    One vertex pushed ``e`` px off a smooth, evenly clicked path reads about ``3 e`` on each of
+    its two neighbouring rows: the zig-zag of clicks' noise, which a milled path does not have.
+    """
+    k = len(v_px)
+    h = np.maximum(np.hypot(*np.diff(v_px, axis=0).T), 1e-6)  # segment lengths, fixed at the current vertices
+    T = np.zeros((k - 1, k))
+    T[np.arange(k - 1), np.arange(k - 1)] = -1.0 / h
+    T[np.arange(k - 1), np.arange(1, k)] = 1.0 / h
+    m = 0.5 * (h[:-1] + h[1:])
+    K = (T[1:] - T[:-1]) / m[:, None]  # curvature at the interior vertices
+    s = 0.5 * (m[:-1] + m[1:])
+    return (K[1:] - K[:-1]) * (s**2)[:, None]
+
+
+def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GATES_PX, moved=None, path=None):
     """Per-vertex corrections (k, 2) mm of a polyline from candidate edges along its segments.
 
     The clicked polyline is right up to the clicks' own noise; between two clicks the edge is
@@ -504,6 +525,9 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GAT
     Returns the corrections, the (n,) residual (px) of each profile's chosen candidate (NaN
     where none is within the last gate) and its SNR (0 where none). ``moved`` (k, 2) mm: how
     far the vertices already are from their clicks (the prior stays centred on the clicks).
+    ``path`` (k, 2) mm: the current vertices of a curve known to be smooth (a milled track): the
+    change of its curvature from vertex to vertex is then held to ``PATH_SIGMA_PX`` as well, so
+    where the photo says little the clicks' zig-zag is averaged out instead of kept.
     """
     n = len(seg)
     offp = off * ppm  # px
@@ -512,9 +536,22 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GAT
     coef = np.column_stack([(1 - par) * nrm[:, 0], (1 - par) * nrm[:, 1], par * nrm[:, 0], par * nrm[:, 1]])
     cols = 2 * seg[:, None] + np.arange(4)[None, :]
     rows = np.arange(n)
-    prior = (EDGE_SIGMA_PX / CURVE_CLICK_SIGMA_PX) ** 2 * np.eye(2 * k)
-    wsnr = (np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP) ** 2  # position variance ~ 1 / SNR^2
     d0 = np.zeros(2 * k) if moved is None else np.asarray(moved, float).reshape(-1) * ppm
+    # the priors as M0 d = r0: back towards the clicks, and (a track) towards a smooth path
+    M0 = (EDGE_SIGMA_PX / CURVE_CLICK_SIGMA_PX) ** 2 * np.eye(2 * k)
+    r0 = -M0 @ d0
+    half = 3
+    if path is not None and k >= 4:
+        p = np.asarray(path, float) * ppm
+        A = path_roughness(p)
+        AA = (EDGE_SIGMA_PX / PATH_SIGMA_PX) ** 2 * (A.T @ A)
+        S = np.zeros((2 * k, 2 * k))
+        S[0::2, 0::2] = AA
+        S[1::2, 1::2] = AA
+        M0 += S
+        r0 -= S @ p.reshape(-1)  # the roughness is of the moved path (p + d), not of the correction
+        half = 7  # the roughness couples four consecutive vertices
+    wsnr = (np.minimum(np.nan_to_num(snr), SNR_CAP) / SNR_CAP) ** 2  # position variance ~ 1 / SNR^2
     d = np.zeros(2 * k)  # px
     resid = np.full(n, np.nan)
     cand = np.where(usable, offp, np.nan)
@@ -532,11 +569,11 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GAT
             share = np.bincount(seg, weights=ok, minlength=k - 1) / np.maximum(np.bincount(seg, weights=inside, minlength=k - 1), 1)
             ok &= share[seg] >= MIN_SUPPORT
             w = np.where(ok, wsnr[rows, j] * (1 - (np.nan_to_num(r) / gate) ** 2) ** 2, 0.0)
-            M = prior.copy()
+            M = M0.copy()
             np.add.at(M, (cols[:, :, None], cols[:, None, :]), w[:, None, None] * coef[:, :, None] * coef[:, None, :])
             rhs = np.bincount(cols.ravel(), weights=(w * np.where(ok, cand[rows, j], 0.0))[:, None].repeat(4, 1).ravel() * coef.ravel(),
-                              minlength=2 * k) - prior @ d0
-            d = _solve_banded(M, rhs)
+                              minlength=2 * k) + r0
+            d = _solve_banded(M, rhs, half)
         resid = np.where(ok, cand[rows, j] - model_of(d), np.nan)
     return d.reshape(k, 2) / ppm, resid, np.where(ok, snr[rows, j], 0.0)
 
@@ -554,7 +591,7 @@ def _solve_banded(M: np.ndarray, rhs: np.ndarray, half: int = 3) -> np.ndarray:
 def snap_polyline(
     gray: np.ndarray, H: np.ndarray, poly_mm: np.ndarray, ppm: float, face: float = -1.0,
     search_px: float | None = None, length: float | None = None,
-    size: tuple[int, int] | None = None, wall_depth: float = 0.0,
+    size: tuple[int, int] | None = None, wall_depth: float = 0.0, smooth: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Snap a polyline (n, 2) mm, ordered by x, to its face edge (``face``: see face_side).
 
@@ -563,6 +600,7 @@ def snap_polyline(
     so no profile is taken there and the end segments' lines are carried on.
     With the photo's ``size`` (w, h) px and the wall's depth (mm), candidates beyond half the
     predicted width of the visible wall (``walls.wall_offsets``) are not the face edge.
+    ``smooth``: the edge is a smooth path (a milled track), not straight runs between kinks.
     Returns the snapped polyline densely (m, 2) mm, a weak mask (m,) (no support nearby: the
     clicked polyline, moved only with its neighbours), the SNR (m,), and the median SNR.
     """
@@ -602,7 +640,8 @@ def snap_polyline(
                 off = np.column_stack([off, mo])
                 snr = np.column_stack([snr, np.where(ok, np.nanmax(np.where(usable, snr, np.nan), axis=1, initial=0.0), 0.0)])
                 usable = np.column_stack([usable, ok & (snr[:, -1] >= FACE_SNR)])
-        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v)
+        corr, resid, chosen_snr = _fit_vertices(off, snr, seg, par, nrm, len(v), ppm, usable, inside, moved=vv - v,
+                                                path=vv if smooth else None)
         vv = vv + corr
     if not np.isfinite(resid).any():  # nothing to go by: the clicks as they were
         pts, _ = densify(np.asarray(poly_mm, float), CURVE_STEP_PX / ppm)
@@ -749,7 +788,7 @@ def refine_curve(
     depth = blank.thickness - blank.rib_thickness if blank.cut is Cut.track else blank.thickness
     size = (gray.shape[1], gray.shape[0])
     pts, weak, snr, med = snap_polyline(gray, H, mm, ppm, face_side(blank, name), length=blank.length,
-                                        size=size, wall_depth=depth)
+                                        size=size, wall_depth=depth, smooth=blank.cut is Cut.track)
     # Snapping along normals can fold a corner back on itself (x no longer increasing); the
     # pipeline orders points by x, so a fold would become a zig-zag: drop the folded points.
     keep = np.ones(len(pts), dtype=bool)

@@ -9,10 +9,12 @@ import numpy as np
 
 from services.worker.vision.refine import (
     UNTRUSTED_MOVE_PX,
+    _fit_vertices,
     _hold_unsupported,
     _limit_untrusted,
     _solve_banded,
     _vertices,
+    path_roughness,
     refine_corners,
     refine_curve,
 )
@@ -136,3 +138,45 @@ def test_a_vertex_beside_a_contradictory_segment_moves_at_most_a_click():
     assert np.allclose(clean, v + d)
     unseen = _limit_untrusted(v, v + d, seg, np.where(seg == 1, np.nan, 0.1), inside, 1.0)
     assert np.allclose(unseen, v + d)
+
+
+def test_path_roughness_is_zero_on_lines_and_circles_and_reads_a_zigzag():
+    """Unevenly spaced vertices on a straight line are smooth, on an arc nearly so (the normal's
+    turn along the arc reads about h^3 / R^2: 0.2 px for clicks 20-40 px apart on a 400 px
+    radius); one vertex 1 px off an evenly clicked line reads about 3 px beside it."""
+    rng = np.random.default_rng(3)
+    s = np.cumsum(rng.uniform(20.0, 40.0, 12))
+    line = np.column_stack([s, 0.5 * s + 7.0])
+    assert np.abs(path_roughness(line) @ line).max() < 1e-9
+    ang = s / 400.0
+    arc = 400.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    assert np.abs(path_roughness(arc) @ arc).max() < 0.3
+    even = np.column_stack([np.arange(8) * 30.0, np.zeros(8)])
+    even[4, 1] = 1.0
+    rows = (path_roughness(even) @ even)[:, 1]
+    assert 2.5 < np.abs(rows).max() < 3.5 and np.abs(rows[[0, 4]]).max() < 1.5
+
+
+def test_a_smooth_path_averages_out_the_clicks_where_the_photo_says_nothing():
+    """A track's clicks (1 px noise) on an arc, and no edge seen anywhere: without the path
+    prior the vertices stay at the clicks; with it the clicks' zig-zag is mostly gone."""
+    rng = np.random.default_rng(4)
+    k, r = 14, 300.0
+    ang = np.linspace(0.0, 1.2, k)
+    true = r * np.column_stack([np.cos(ang), np.sin(ang)])
+    clicks = true + rng.normal(0.0, 1.0, true.shape)
+    seg = np.repeat(np.arange(k - 1), 3)
+    par = np.tile([0.25, 0.5, 0.75], k - 1)
+    d = np.diff(clicks, axis=0)
+    nrm = np.repeat(np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None], 3, axis=0)
+    off = np.full((len(seg), 2), np.nan)
+    none = np.zeros_like(off, dtype=bool)
+    inside = np.ones(len(seg), bool)
+
+    def rms(v):
+        return float(np.sqrt(np.mean((np.hypot(v[:, 0], v[:, 1]) - r) ** 2)))
+
+    kept, _, _ = _fit_vertices(off, np.zeros_like(off), seg, par, nrm, k, 1.0, none, inside)
+    smooth, _, _ = _fit_vertices(off, np.zeros_like(off), seg, par, nrm, k, 1.0, none, inside, path=clicks)
+    assert np.allclose(kept, 0.0)
+    assert rms(clicks + smooth) < 0.6 * rms(clicks), (rms(clicks), rms(clicks + smooth))
