@@ -544,7 +544,13 @@ def _fit_vertices(off, snr, seg, par, nrm, k, ppm, usable, inside, gates=FIT_GAT
     if path is not None and k >= 4:
         p = np.asarray(path, float) * ppm
         A = path_roughness(p)
-        AA = (EDGE_SIGMA_PX / PATH_SIGMA_PX) ** 2 * (A.T @ A)
+        # A^T A from A's four bands (row r touches vertices r .. r + 3; a dense product is slow here)
+        r = np.arange(k - 3)
+        C = np.stack([A[r, r + c] for c in range(4)], axis=1)
+        idx = r[:, None] + np.arange(4)[None, :]
+        AA = np.zeros((k, k))
+        np.add.at(AA, (idx[:, :, None], idx[:, None, :]), C[:, :, None] * C[:, None, :])
+        AA *= (EDGE_SIGMA_PX / PATH_SIGMA_PX) ** 2
         S = np.zeros((2 * k, 2 * k))
         S[0::2, 0::2] = AA
         S[1::2, 1::2] = AA
