@@ -36,6 +36,8 @@ WORK_SIDE = 320  # longest side (px) of the reduced photo
 MAX_LINES = 24  # strongest Hough lines (after suppression of near-duplicates) tried as long edges
 BLADE_SPAN = (0.2, 0.7)  # a blade's length as a share of the photo's longest side (the key fills the photo)
 RATIO_BAND = np.linspace(0.72, 1.4, 7)  # apparent length:width over the blank's (perspective)
+COARSE_LINES = 8  # extra candidate lines for a blade cut on both edges, from the photo at half the search's size
+COARSE_SNAP = 0.03  # of the photo's side: how far such a line is moved out to the cut edge's outermost points
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
 SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
@@ -397,6 +399,34 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
     return _hypothesis(st, sc, a0, a1, wb, parts)
 
 
+def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list, cap: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate long edges of a blade cut on both edges, which has no long straight edge.
+
+    Only the lands between its cuts lie on the blade's edge line: too little of it for the
+    Hough vote among a photo's straight objects. In the photo at half the search's size,
+    slightly blurred, the cuts average out and each cut edge is one straight edge (at the
+    cuts' mean depth); each such line new to ``known`` is moved out across itself to the row
+    with the most edge along it in the search's photo, the lands' line.
+    """
+    half, _ = reduce(small, max(small.shape[:2]) // 2)
+    g2 = cv2.GaussianBlur(cv2.cvtColor(half, cv2.COLOR_BGR2GRAY), (0, 0), 1.0)
+    reach = max(int(round(COARSE_SNAP * max(gray.shape))), 1)
+    out = []
+    for p0, u in candidate_lines(g2, COARSE_LINES + len(known)):
+        p0 = (p0 + 0.5) * 2.0 - 0.5  # half-size px to search px (pixel centres)
+        n = np.array([-u[1], u[0]])
+        if any(abs(float(u @ v)) > np.cos(np.radians(2.5)) and abs(float((p0 - q) @ np.array([-v[1], v[0]]))) < 5
+               for q, v in known + out):
+            continue
+        st = _Strip(small, gray, p0, u, n, reach, cap)
+        rows = st.cb[:, -1]  # edge support along each row of the strip, row ``reach`` on the line
+        p0 = p0 + (int(np.argmax(rows)) - reach) * n
+        out.append((p0, u))
+        if len(out) >= COARSE_LINES:
+            break
+    return out
+
+
 def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypothesis]:
     """The best blade outlines in a reduced BGR photo, best first (distinct outlines only)."""
     gray, cap, m = context(small, blank)
@@ -404,8 +434,11 @@ def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypot
     lmin, lmax = BLADE_SPAN[0] * side, BLADE_SPAN[1] * side
     wmax = lmax / (m.ratio * RATIO_BAND[0])
     B = int(min(wmax * (1 + m.over) + 4, side))
+    lines = candidate_lines(gray)
+    if not m.lower_straight:
+        lines += _cut_edge_lines(small, gray, lines, cap)
     found = []
-    for p0, u in candidate_lines(gray):
+    for p0, u in lines:
         st = _Strip(small, gray, p0, u, np.array([-u[1], u[0]]), B, cap)
         for side in (st, _other_side(st)):
             for strip in (side, _flip(side)):
