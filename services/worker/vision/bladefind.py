@@ -38,6 +38,7 @@ BLADE_SPAN = (0.2, 0.7)  # a blade's length as a share of the photo's longest si
 RATIO_BAND = np.linspace(0.72, 1.4, 7)  # apparent length:width over the blank's (perspective)
 COARSE_LINES = 8  # extra candidate lines for a blade cut on both edges, from the photo at half the search's size
 COARSE_SNAP = 0.03  # of the photo's side: how far such a line is moved out to the cut edge's outermost points
+BOTH_EDGES = 1.0  # weight of a double-edge blade's two uncut edge stretches (as a straight lower edge's)
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
 SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
@@ -302,6 +303,9 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     sh_hi = s.col_mean(A0, W + 0.15 * ov, W + 0.85 * ov)
     u0, u1 = m.upper_span
     upper = s.row_mean(s.cbw, W, A0 + u0 * LN, A0 + u1 * LN)
+    # a blade cut on both edges is straight on both only where uncut, next to the shoulder:
+    # there, the weaker of its two edges counts (a one-edged strip of clutter has no second)
+    both = np.minimum(seg(A0 + u0 * LN, A0 + u1 * LN)[0], upper) if not m.lower_straight else 0.0
     # regions: the blade's lower band, the table below it, the table beyond the tip, the handle
     # on both sides past the shoulder and the table beside the blade there, the handle's plate
     lo, hi = A0 + 0.08 * LN, A1 - 0.08 * LN
@@ -335,7 +339,7 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     lw = 1.0 if m.lower_straight else 0.5
     score = (lw * on + 0.8 * tip + 0.5 * (sh_lo + sh_hi) + 0.5 * upper
              + 0.6 * c_below + 0.6 * c_above + 0.6 * c_tip + 1.0 * shoulder_reg + 0.3 * flat + 1.0 * handle_reg
-             - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
+             + BOTH_EDGES * both - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
     best = np.argsort(-score)[:keep]
     out = []
     for i in best:
