@@ -17,6 +17,11 @@ from integral images, so millions of (a0, a1, w) are scored exhaustively per str
 - the blade's material differs from what lies beside its lower edge and beyond its tip (the
   table), while the handle's material lies beyond the shoulder on both sides of the edge.
 
+A blade cut on both edges has no long straight edge (only the lands between its cuts lie on
+its edge lines), so its candidate lines also come from the photo at half the search's size,
+where the cuts average out, fitted again to the lands in the search's photo; its score counts
+both edges' uncut stretches next to the shoulder.
+
 The length:width of the box is the blank's, within a band that allows for perspective. The
 handedness of the photo (a camera above the key never sees it mirrored) fixes, for each tip
 direction, whether the line is the lower or the upper edge, so the box maps to O, P, R, Q.
@@ -37,7 +42,8 @@ MAX_LINES = 24  # strongest Hough lines (after suppression of near-duplicates) t
 BLADE_SPAN = (0.2, 0.7)  # a blade's length as a share of the photo's longest side (the key fills the photo)
 RATIO_BAND = np.linspace(0.72, 1.4, 7)  # apparent length:width over the blank's (perspective)
 COARSE_LINES = 8  # extra candidate lines for a blade cut on both edges, from the photo at half the search's size
-COARSE_SNAP = 0.03  # of the photo's side: how far such a line is moved out to the cut edge's outermost points
+COARSE_SNAP = 0.03  # of the photo's side: how far from such a line its lands' line is sought
+COARSE_TURN_DEG = 3.0  # ... and how far turned
 BOTH_EDGES = 1.0  # weight of a double-edge blade's two uncut edge stretches (as a straight lower edge's)
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
@@ -67,16 +73,21 @@ def reduce(image: np.ndarray, side: int = WORK_SIDE) -> tuple[np.ndarray, float]
     return img.astype(np.float32), f
 
 
+def _edge_map(gray: np.ndarray) -> np.ndarray:
+    """Canny edges (uint8) with thresholds relative to the photo's median gradient."""
+    u8 = np.clip(cv2.GaussianBlur(gray, (0, 0), 1.0), 0, 255).astype(np.uint8)
+    med = float(np.median(cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0), cv2.Sobel(gray, cv2.CV_32F, 0, 1))))
+    hi = float(np.clip(4.0 * med, 30, 200))
+    return cv2.Canny(u8, hi / 2.5, hi, L2gradient=True)
+
+
 def candidate_lines(gray: np.ndarray, max_lines: int = MAX_LINES) -> list[tuple[np.ndarray, np.ndarray]]:
     """The strongest straight lines (a point on each, unit direction), strongest first.
 
     Standard Hough accumulates collinear runs, so a blade edge interrupted by cuts (a
     double-edge key is straight only near its shoulder and its tip) still votes as one line.
     """
-    u8 = np.clip(cv2.GaussianBlur(gray, (0, 0), 1.0), 0, 255).astype(np.uint8)
-    med = float(np.median(cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0), cv2.Sobel(gray, cv2.CV_32F, 0, 1))))
-    hi = float(np.clip(4.0 * med, 30, 200))
-    edges = cv2.Canny(u8, hi / 2.5, hi, L2gradient=True)
+    edges = _edge_map(gray)
     side = max(gray.shape)
     lines = cv2.HoughLines(edges, 1, np.pi / 360, threshold=max(20, int(0.04 * side)))
     if lines is None:
@@ -403,18 +414,22 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
     return _hypothesis(st, sc, a0, a1, wb, parts)
 
 
-def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list, cap: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list) -> list[tuple[np.ndarray, np.ndarray]]:
     """Candidate long edges of a blade cut on both edges, which has no long straight edge.
 
     Only the lands between its cuts lie on the blade's edge line: too little of it for the
     Hough vote among a photo's straight objects. In the photo at half the search's size,
     slightly blurred, the cuts average out and each cut edge is one straight edge (at the
-    cuts' mean depth); each such line new to ``known`` is moved out across itself to the row
-    with the most edge along it in the search's photo, the lands' line.
+    cuts' mean depth). Each such line new to ``known`` is fitted again in the search's photo
+    to the edges within a band around it: the longest collinear run there is the lands' line
+    (the cuts' roots lie at several depths).
     """
     half, _ = reduce(small, max(small.shape[:2]) // 2)
     g2 = cv2.GaussianBlur(cv2.cvtColor(half, cv2.COLOR_BGR2GRAY), (0, 0), 1.0)
-    reach = max(int(round(COARSE_SNAP * max(gray.shape))), 1)
+    side = max(gray.shape)
+    reach = max(COARSE_SNAP * side, 1.0)
+    edges = _edge_map(gray)
+    ys, xs = np.nonzero(edges)
     out = []
     for p0, u in candidate_lines(g2, COARSE_LINES + len(known)):
         p0 = (p0 + 0.5) * 2.0 - 0.5  # half-size px to search px (pixel centres)
@@ -422,9 +437,24 @@ def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list, cap: float
         if any(abs(float(u @ v)) > np.cos(np.radians(2.5)) and abs(float((p0 - q) @ np.array([-v[1], v[0]]))) < 5
                for q, v in known + out):
             continue
-        st = _Strip(small, gray, p0, u, n, reach, cap)
-        rows = st.cb[:, -1]  # edge support along each row of the strip, row ``reach`` on the line
-        p0 = p0 + (int(np.argmax(rows)) - reach) * n
+        band = np.abs((xs - p0[0]) * n[0] + (ys - p0[1]) * n[1]) <= reach
+        sub = np.zeros_like(edges)
+        sub[ys[band], xs[band]] = 255
+        fits = cv2.HoughLines(sub, 1, np.pi / 360, threshold=max(8, int(0.02 * side)))
+        for rho, theta in (fits[:, 0, :] if fits is not None else []):
+            m = np.array([np.cos(theta), np.sin(theta)])
+            if abs(float(m @ n)) > np.cos(np.radians(COARSE_TURN_DEG)):
+                near = band & (np.abs(xs * m[0] + ys * m[1] - rho) <= 1.5)
+                if near.sum() >= 8:  # the lands' own pixels, fitted to a fraction of a degree
+                    vx, vy, x0, y0 = cv2.fitLine(np.column_stack([xs[near], ys[near]]).astype(np.float32),
+                                                 cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+                    p0, u = np.array([x0, y0], float), np.array([vx, vy], float)
+                else:
+                    p0, u = rho * m, np.array([-m[1], m[0]])
+                break
+        if any(abs(float(u @ v)) > np.cos(np.radians(1.0)) and abs(float((p0 - q) @ np.array([-v[1], v[0]]))) < 2
+               for q, v in out):
+            continue  # two coarse lines fitted to the same lands
         out.append((p0, u))
         if len(out) >= COARSE_LINES:
             break
@@ -440,7 +470,7 @@ def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypot
     B = int(min(wmax * (1 + m.over) + 4, side))
     lines = candidate_lines(gray)
     if not m.lower_straight:
-        lines += _cut_edge_lines(small, gray, lines, cap)
+        lines += _cut_edge_lines(small, gray, lines)
     found = []
     for p0, u in lines:
         st = _Strip(small, gray, p0, u, np.array([-u[1], u[0]]), B, cap)

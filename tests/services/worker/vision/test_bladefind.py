@@ -1,0 +1,82 @@
+"""Coarse blade search: a blade cut on both edges, which has no long straight edge, is searched."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from services.worker.vision import bladefind
+from tests.services.worker.reconstruct.conftest import seeded_blanks
+
+
+def _cut_edge(rng, ppm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(x, depth) px of one cut edge of a wafer-style 8 x 30 mm blade: uncut next to the
+    shoulder and the tip, V cuts with 45 degree flanks every 2.5 mm between, of random depths
+    up to 28 % of its width."""
+    x = np.linspace(0.0, 30.0, 601)
+    centres = np.arange(5.5, 24.0, 2.5)
+    depths = rng.uniform(0.4, 2.24, len(centres))
+    depth = np.max(np.clip(depths[:, None] - np.abs(x[None, :] - centres[:, None]), 0, None), axis=0)
+    return x * ppm, depth * ppm
+
+
+def _double_edge_photo(seed: int, clutter: int = 14) -> tuple[np.ndarray, float, float, float]:
+    """A 320x240 photo: a handle and a blade cut on both edges (uncut edge lines y0 and y1, the
+    blade from x0 along +x), among long bright and dark bars; (BGR float32, y0, y1, x0)."""
+    rng = np.random.default_rng(seed)
+    img = np.full((240, 320, 3), 90, np.float32)
+    for _ in range(clutter):  # long straight objects: many more votes than the blade's lands
+        c = rng.uniform([0, 0], [320, 240])
+        d = rng.uniform(-1, 1, 2)
+        d = d / np.hypot(*d) * rng.uniform(120, 300)
+        col = float(rng.choice([30.0, 170.0]))
+        cv2.line(img, tuple(int(v) for v in c - d / 2), tuple(int(v) for v in c + d / 2), (col,) * 3, int(rng.uniform(2, 5)))
+    ppm = 3.75  # DBL-A's 8 x 30 mm blade, 30 x 112 px
+    y0, y1, x0 = 110.0, 140.0, 120.0
+    blade = (200.0, 200.0, 200.0)
+    cv2.rectangle(img, (int(x0) - 90, 125 - 41), (int(x0), 125 + 41), blade, -1)  # the handle, proud on both sides
+    xu, du = _cut_edge(rng, ppm)
+    xl, dl = _cut_edge(rng, ppm)
+    outline = np.concatenate([np.column_stack([x0 + xu, y0 + du]), np.column_stack([x0 + xl, y1 - dl])[::-1]])
+    cv2.fillPoly(img, [np.round(outline * 16).astype(np.int32)], blade, lineType=cv2.LINE_AA, shift=4)
+    img = cv2.GaussianBlur(img, (0, 0), 0.7) + np.random.default_rng(seed + 1).normal(0, 2.0, img.shape).astype(np.float32)
+    return img, y0, y1, x0
+
+
+def _on(lines, y: float, tol_px: float = 1.5, tol_deg: float = 1.5) -> bool:
+    """Whether a line runs along the horizontal y (within the tolerances) over the blade."""
+    for p, u in lines:
+        if abs(u[0]) < np.cos(np.radians(tol_deg)):
+            continue
+        if all(abs(p[1] + (x - p[0]) * u[1] / u[0] - y) <= tol_px for x in (130.0, 220.0)):
+            return True
+    return False
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_double_edge_blades_uncut_edge_is_a_candidate_line(seed):
+    """Among long bars the Hough vote of the search's photo has no line along the blade; the
+    lines from the half-size photo, fitted to the lands, run along its uncut edge."""
+    blank = seeded_blanks()["DBL-A"]
+    small, y0, y1, _ = _double_edge_photo(seed)
+    gray, _, _ = bladefind.context(small, blank)
+    known = bladefind.candidate_lines(gray)
+    extra = bladefind._cut_edge_lines(small, gray, known)
+    assert len(extra) <= bladefind.COARSE_LINES
+    assert _on(extra, y0 - 0.5) or _on(extra, y1 + 0.5)
+
+
+def test_only_a_blade_cut_on_both_edges_lacks_a_straight_lower_edge():
+    assert not bladefind.BladeModel(seeded_blanks()["DBL-A"]).lower_straight
+    for name in ("KW1", "SC1", "TRK-A"):
+        assert bladefind.BladeModel(seeded_blanks()[name]).lower_straight
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_double_edge_blade_is_found_among_straight_clutter(seed):
+    blank = seeded_blanks()["DBL-A"]
+    small, y0, y1, x0 = _double_edge_photo(seed)
+    best = bladefind.search(small, blank, top=8)[0]
+    truth = np.array([[x0, y1], [x0 + 112, y1], [x0 + 112, y0], [x0, y0]])
+    assert float(np.max(np.hypot(*(best.quad - truth).T))) < 4
