@@ -47,7 +47,8 @@ from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
-from shared.schemas.blank import BlankSpec
+from services.worker.bitting.snap import flank_slope
+from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = rf.CORNER_NAMES
 MID_SIDE = 800  # longest side (px) of the photo the outlines are rescored on
@@ -74,6 +75,11 @@ CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
 ENDS_COST = 0.02  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
 ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
 ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
+TIP_CLEAR = 0.1  # of the width: how far from the tip a coded upper edge's profiles stay (the blurred corner)
+UPPER_TIP_MIN = 0.02  # of the length: the shortest uncut stretch next to the tip worth tracing
+PIVOT_REACH = 0.15  # of the width: how far the tip stretch's profiles search beside the upper line
+PIVOT_MIN_PROFILES = 6  # profiles (2 px apart) the tip stretch must hold
+PIVOT_SUPPORT = 0.5  # share of them the turned line must pass within 1 px of an edge on
 
 
 @dataclass
@@ -161,6 +167,39 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
             return -(a * mid[0] + b * mid[1] + c) / den if abs(den) > 1e-6 else -np.inf
         best = max(strong, key=out_offset)
     return _Edge(best.abc, best.inliers / n)
+
+
+class _Blade(bladefind.BladeModel):
+    """The blank's proportions, and where a coded upper edge is uncut next to the tip."""
+
+    def __init__(self, blank: BlankSpec):
+        super().__init__(blank)
+        self.blank = blank
+        self.upper_tip = _upper_tip_uncut(blank)
+
+
+def _upper_wall_px(quad: np.ndarray, m: _Blade, shape: tuple[int, ...]) -> float:
+    """The widest side wall (px) the outline's camera sees outside its upper edge (< 0: hidden)."""
+    blank = m.blank
+    H = homography(rf.blade_frame(blank), quad)
+    base, nrm, _ = rf.line_profiles(blank, "upper", 1.0)
+    wall = -rf.FACE_SIDE["upper"] * wall_offsets(H, (shape[1], shape[0]), blank.thickness, base, np.tile(nrm, (len(base), 1)))
+    return float(np.max(wall)) * rf.px_per_mm(H, blank)
+
+
+def _upper_tip_uncut(blank: BlankSpec) -> tuple[float, float] | None:
+    """(from, to), shares of the length: the stretch next to the tip where a code machine leaves
+    the upper edge at full height (the last cut's flank has risen back before the tip) for a
+    last cut of the middle depth; None for a blank without a coded upper edge or without room.
+    Deeper last cuts reach into it on their flank, which is no straight line along the edge."""
+    bt = blank.bitting
+    if bt is None or blank.cut is Cut.track or blank.cut is Cut.double_edge:
+        return None
+    last = bt.first_cut + (bt.cuts - 1) * bt.spacing
+    root = float(np.median(bt.depths))
+    full = last + 0.5 * bt.root_flat + max(blank.width - root, 0.0) / flank_slope(bt)
+    t0, t1 = full / blank.length, 1.0 - TIP_CLEAR * blank.width / blank.length
+    return (t0, t1) if t1 - t0 >= UPPER_TIP_MIN else None
 
 
 def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
@@ -283,6 +322,129 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 
+AXIS_BAND = (-0.35, 0.5)  # of the width from the lower edge: where a coded blade's long edges lie uncut (wall, shadow, grooves)
+AXIS_SPAN = (0.12, 0.88)  # of the length: the stretch they are traced on (clear of the handle and the tip)
+AXIS_LINES = 6  # long straight edges sought in that band
+AXIS_SUPPORT = 0.3  # share of the profiles a long edge must explain
+AXIS_MIN_OFFSET = 0.1  # of the width: a long edge closer than this to the lower edge says little about its convergence
+
+
+def _convergence(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng) -> tuple[float, float, int] | None:
+    """How fast lines along the blade converge towards the lower edge's vanishing point.
+
+    Every long straight edge of a blade runs along it (its face's and back's edges, its
+    grooves, their shadows), so in the photo they all meet the lower edge at one vanishing
+    point: a line's distance from the lower edge falls linearly along it, d(x) = d(0) (1 - c x)
+    (x along O → P from O, px). Each long edge found in the blade's uncut band gives c; the
+    weighted median and its spread are returned with the number of edges, None without two."""
+    O, P, R, Q = quad
+    L = float(np.hypot(*(P - O)))
+    u = (P - O) / max(L, 1e-9)
+    n = np.array([-u[1], u[0]])
+    if (Q - O) @ n < 0:
+        n = -n
+    w = 0.5 * float((Q - O) @ n + (R - P) @ n)
+    if L < 20 or w < 5:
+        return None
+    lo, hi = AXIS_BAND
+    mid, half = 0.5 * (lo + hi) * w, 0.5 * (hi - lo) * w
+    a, b = O + AXIS_SPAN[0] * L * u + mid * n, O + AXIS_SPAN[1] * L * u + mid * n
+    found, nprof = _straight_edges(gray, a, b, half, rng, AXIS_LINES)
+    cs, ws = [], []
+    for fit in found:
+        if fit.inliers < AXIS_SUPPORT * nprof:
+            continue
+        # the line in the lower edge's frame: d(x) = -(A x + C) / B
+        A, B = float(fit.abc[:2] @ u), float(fit.abc[:2] @ n)
+        C = float(fit.abc[:2] @ O + fit.abc[2])
+        if abs(B) < 1e-6:
+            continue
+        d0, d1 = -C / B, -(A * L + C) / B
+        if min(abs(d0), abs(d1)) < AXIS_MIN_OFFSET * w or d0 * d1 <= 0:
+            continue
+        cs.append((1.0 - d1 / d0) / L)
+        ws.append(d0 * d0 * fit.inliers)  # a line far from the lower edge measures c best
+    if len(cs) < 2:
+        return None
+    cs, ws = np.array(cs), np.array(ws)
+    k = np.argsort(cs)
+    cum = np.cumsum(ws[k]) / ws.sum()
+    c = float(cs[k][np.searchsorted(cum, 0.5)])
+    spread = float(np.sqrt(np.sum(ws * (cs - c) ** 2) / ws.sum()))
+    return c, spread, len(cs)
+
+
+def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) -> tuple[np.ndarray, float] | None:
+    """A coded upper edge turned about its shoulder stretch onto its uncut stretch at the tip.
+
+    Next to the shoulder a coded edge is straight for a few mm only, so the upper line fitted
+    there knows its place but hardly its direction: carried to the tip its error grows ~20-fold.
+    Next to the tip the edge has risen back to full height (``_upper_tip_uncut``). Of the lines
+    through the shoulder stretch's middle (the pivot), the one most of the tip stretch's profiles
+    see an edge on is the upper edge: a groove or a wall's far edge beside it runs parallel, not
+    through the pivot, and a deeper last cut's flank is no straight line. (outline with R and Q
+    on that line, the new R's standard error px) or None where the tip stretch does not agree.
+    """
+    tip = getattr(m, "upper_tip", None)
+    if tip is None:
+        return None
+    O, P, R, Q = quad
+    d = R - Q
+    ln = float(np.hypot(*d))
+    w = float(np.hypot(*(Q - O)))
+    if ln < 20 or w < 5:
+        return None
+    u = d / ln
+    nrm = np.array([-u[1], u[0]])
+    if (Q - O) @ nrm < 0:
+        nrm = -nrm  # outwards, away from the blade
+    pivot = Q + 0.5 * (m.upper_uncut[0] + m.upper_uncut[1]) * d
+    s = np.arange(tip[0] * ln, tip[1] * ln, 2.0)
+    if len(s) < PIVOT_MIN_PROFILES:
+        return None
+    base = Q + s[:, None] * u
+    hits = find_edges(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), PIVOT_REACH * w, 0.5, k=4)
+    off = hits.offset
+    good = np.isfinite(off) & (hits.strength >= 4 * hits.noise)
+    if not good.any():
+        return None
+    lever = s - float((pivot - Q) @ u)  # px from the pivot along the line
+    slope = np.where(good, np.nan_to_num(off) / lever[:, None], np.nan)  # the turn that puts each candidate on the line
+    cand = slope[good]
+    resid = np.abs(np.nan_to_num(off)[None] - cand[:, None, None] * lever[None, :, None])  # (cand, profile, k)
+    near = good[None] & (resid <= 1.0)
+    support = near.any(axis=2).sum(axis=1)
+    strong = support >= max(PIVOT_SUPPORT * len(s), 0.5 * support.max())
+    if not strong.any():
+        return None
+    # beside the face edge the photo may show the side wall's far edge (outside it, where the
+    # camera sees the wall) or a groove (inside it): the same rule as the face pass's
+    outer = cand * np.sign(lever.mean())  # px outwards at the stretch
+    wall = _upper_wall_px(quad, m, gray.shape)
+    j = int(np.argmin(np.where(strong, outer, np.inf)) if wall >= WALL_MIN_PX else np.argmax(np.where(strong, outer, -np.inf)))
+    # each profile's candidate closest to that turn, then the least-squares turn through the pivot
+    pick = np.argmin(np.where(near[j], resid[j], np.inf), axis=1)
+    use = near[j].any(axis=1)
+    o = np.nan_to_num(off)[np.arange(len(s)), pick][use]
+    lv = lever[use]
+    k = float(np.sum(lv * o) / np.sum(lv * lv))
+    rms = float(np.sqrt(np.mean((o - k * lv) ** 2)))
+    e = u + k * nrm
+    e = e / np.hypot(*e)
+    line = np.array([-e[1], e[0], 0.0])
+    line[2] = -line[:2] @ pivot
+    tip_line = _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), "tip")
+    sh_line = _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), "shoulder")
+    r, q = intersect(line, tip_line), intersect(line, sh_line)
+    if r is None or q is None:
+        return None
+    out = quad.copy()
+    out[2], out[3] = r, q
+    # at R the turn's error, carried from the stretch's middle to R
+    sigma = rms / np.sqrt(len(o)) * float(np.hypot(1.0, (ln - float((pivot - Q) @ u)) / max(float(np.mean(np.abs(lv))), 1e-9)))
+    return out, sigma
+
+
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     """Reduced-photo px at factor ``f_from`` → px at factor ``f_to`` (pixel centres)."""
     return (quad + 0.5) / f_from * f_to - 0.5
@@ -372,7 +534,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     hyps = bladefind.search(small, blank, top=VERIFY_TOP)
     if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
-    m = bladefind.BladeModel(blank)
+    m = _Blade(blank)
     rng = np.random.default_rng(0)
     ctx = bladefind.context(mid, blank)
     fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small, ctx) for h in hyps), key=lambda h: -h.score)
@@ -421,6 +583,12 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
             face, modes = cr.corners, cr.mode
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
+        # a coded upper edge's direction from both its uncut stretches, now that the tip is placed
+        turned = _upper_pivot(fine_gray, rf.corners_array(face), m)
+        if turned is not None:
+            quad_turned, s_r = turned
+            face = dict(face, R=tuple(map(float, quad_turned[2])), Q=tuple(map(float, quad_turned[3])))
+            sigma["R"] = float(np.hypot(sigma["R"], s_r / f_fine))
         corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines

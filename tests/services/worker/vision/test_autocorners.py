@@ -186,3 +186,61 @@ def test_a_coded_upper_edge_is_traced_only_where_no_code_cuts_it(name):
     if u1 > 0.05:  # not at the floor: just beyond it the deepest cut has begun
         past = np.array([u1 * blank.length + 0.1])
         assert cut_profile(past, blank.width, bt, deepest)[0] < blank.width - 0.05
+
+
+@pytest.mark.parametrize("name", ["KW1", "SC1"])
+def test_a_coded_upper_edge_is_uncut_next_to_the_tip_after_a_middle_depth_last_cut(name):
+    from services.worker.bitting.snap import cut_profile
+
+    blank = seeded_blanks()[name]
+    bt = blank.bitting
+    t0, t1 = ac._upper_tip_uncut(blank)
+    assert 0.5 < t0 < t1 < 1.0
+    heights = np.full(bt.cuts, max(bt.depths))
+    heights[-1] = float(np.median(bt.depths))
+    x = np.linspace(t0, t1, 50) * blank.length
+    assert np.allclose(cut_profile(x, blank.width, bt, heights), blank.width)
+    assert ac._upper_tip_uncut(seeded_blanks()["TRK-A"]) is None
+
+
+def _frontal_coded_blade(blank, band: bool):
+    """A frontal flat blade (1600x1200) whose upper edge is straight only next to the shoulder
+    and the tip (a notch cut between), optionally with a darker band along it just inside (a
+    groove's edge parallel to the upper edge). (gray image, true O, P, R, Q)."""
+    length = 990.0
+    width = length * blank.width / blank.length
+    cx, cy = 799.5, 599.5
+    quad = np.array([[cx - length / 2, cy + width / 2], [cx + length / 2, cy + width / 2],
+                     [cx + length / 2, cy - width / 2], [cx - length / 2, cy - width / 2]])
+    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
+    img = np.full((1200, 1600), 60.0, np.float32)
+    top = cy - width / 2
+    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
+    img[on] = 190.0
+    x0 = cx - length / 2
+    cut = (xs > x0 + 0.08 * length) & (xs < x0 + 0.8 * length) & (ys < top + 0.35 * width)
+    img[cut] = 60.0
+    if band:
+        img[on & ~cut & (ys >= top + 0.1 * width) & (ys <= top + 0.14 * width)] = 120.0
+    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 2.0, img.shape).astype(np.float32)
+    return img, quad
+
+
+@pytest.mark.parametrize("band", [False, True])
+def test_a_coded_upper_edge_turns_about_its_shoulder_stretch_onto_its_tip_stretch(band):
+    """An upper line right next to the shoulder but 12 px off at the tip (its few straight mm
+    there fix its place, not its direction) is turned onto the edge's straight stretch at the tip."""
+    blank = seeded_blanks()["KW1"]
+    img, truth = _frontal_coded_blade(blank, band)
+    m = ac._Blade(blank)
+    # the line turned about the shoulder stretch's middle: R 12 px into the blade along the tip
+    at = 0.5 * sum(m.upper_uncut)
+    wrong = truth.copy()
+    wrong[2] = truth[2] + np.array([0.0, 12.0])
+    wrong[3] = truth[3] - np.array([0.0, 12.0 * at / (1 - at)])
+    turned = ac._upper_pivot(img, wrong, m)
+    assert turned is not None
+    quad, sigma = turned
+    assert np.max(np.hypot(*(quad - truth).T)) < 0.5
+    assert 0.0 < sigma < 1.0
+    assert ac._upper_pivot(img, truth, bladefind.BladeModel(blank)) is None  # no tip stretch known
