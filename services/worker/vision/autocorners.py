@@ -551,6 +551,9 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    turned = _upper_pivot(fine_gray, quad_fine, m)
+    if turned is not None:
+        quad_fine = turned[0]
     # its own random draws: an outline the camera believes is traced exactly as before
     quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)
