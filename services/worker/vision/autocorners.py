@@ -80,6 +80,7 @@ UPPER_TIP_MIN = 0.02  # of the length: the shortest uncut stretch next to the ti
 PIVOT_REACH = 0.15  # of the width: how far the tip stretch's profiles search beside the upper line
 PIVOT_MIN_PROFILES = 6  # profiles (2 px apart) the tip stretch must hold
 PIVOT_SUPPORT = 0.5  # share of them the turned line must pass within 1 px of an edge on
+PIVOT_SNR = rf.FACE_SNR  # noise levels an edge on them needs (an upper edge against a table of its shade is faint)
 
 
 @dataclass
@@ -405,7 +406,8 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) ->
     base = Q + s[:, None] * u
     hits = find_edges(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), PIVOT_REACH * w, 0.5, k=4)
     off = hits.offset
-    good = np.isfinite(off) & (hits.strength >= 4 * hits.noise)
+    # a faint edge counts: only one that most profiles see on one line through the pivot wins
+    good = np.isfinite(off) & (hits.strength >= PIVOT_SNR * hits.noise)
     if not good.any():
         return None
     lever = s - float((pivot - Q) @ u)  # px from the pivot along the line
@@ -443,6 +445,17 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) ->
     # at R the turn's error, carried from the stretch's middle to R
     sigma = rms / np.sqrt(len(o)) * float(np.hypot(1.0, (ln - float((pivot - Q) @ u)) / max(float(np.mean(np.abs(lv))), 1e-9)))
     return out, sigma
+
+
+def _turn_upper(gray: np.ndarray, face: dict, sigma: dict, m: bladefind.BladeModel, f_fine: float) -> tuple[dict, dict]:
+    """``face`` (px of ``gray``) with R and Q on the turned upper edge where ``_upper_pivot``
+    finds it; R's sigma (full-photo px, ``f_fine`` reduced/full) grows by the turn's error."""
+    turned = _upper_pivot(gray, rf.corners_array(face), m)
+    if turned is None:
+        return face, sigma
+    quad, s_r = turned
+    face = dict(face, R=(float(quad[2, 0]), float(quad[2, 1])), Q=(float(quad[3, 0]), float(quad[3, 1])))
+    return face, dict(sigma, R=float(np.hypot(sigma["R"], s_r / f_fine)))
 
 
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
@@ -579,6 +592,9 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
             if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        # a coded upper edge's direction from both its uncut stretches, now that the tip is
+        # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
+        face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
         # its own random draws, like the silhouette's repair
         quad_face = rf.corners_array(face)
         ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
@@ -586,12 +602,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
             face, modes = cr.corners, cr.mode
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
-        # a coded upper edge's direction from both its uncut stretches, now that the tip is placed
-        turned = _upper_pivot(fine_gray, rf.corners_array(face), m)
-        if turned is not None:
-            quad_turned, s_r = turned
-            face = dict(face, R=tuple(map(float, quad_turned[2])), Q=tuple(map(float, quad_turned[3])))
-            sigma["R"] = float(np.hypot(sigma["R"], s_r / f_fine))
+            face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
         corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
