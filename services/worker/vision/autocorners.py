@@ -37,7 +37,7 @@ when a centred camera sees the outline square but with another aspect than the b
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -62,6 +62,7 @@ FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the 
 WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
 WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
+TIP_FACE_SHARE = 0.25  # of the tip's profiles: the face beside a groove's run-out must still explain this many
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 1  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
 WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
@@ -506,6 +507,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         # outline's camera is wrong, and the tip's faint-line search grows with the reach squared)
         reach = min(max(wall_px, WALL_REACH * blank.thickness * ppm), WALL_MAX * blank.thickness * ppm) + 2.0
         fits[name] = rf.trace_line(gray, H, blank, name, ppm, reach, rng)[0]
+        if name == "tip":
+            fits[name] = _tip_face(gray, cur, fits[name], wall_px, reach, rng)
         moved[name] = True
     nxt = {}
     for c in CORNER_NAMES:
@@ -520,6 +523,36 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         p = intersect(lines[0], lines[1]) if lines[0] is not None and lines[1] is not None else None
         nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * blank.width * ppm else cur[c]
     return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
+
+
+def _tip_face(gray: np.ndarray, cur: dict, fit, wall_px: float, reach: float, rng):
+    """The tip's face edge where the face reaches the tip only beside a groove (a track key).
+
+    Profile by profile the face edge is the one furthest inside, but where a groove runs out
+    at the tip there is no face: the profiles there see only the wall's far edge, and the line
+    through most profiles is that far edge. Of the straight edges across the whole tip, the
+    outermost one at least half the predicted wall inside the silhouette ``cur`` that explains a
+    quarter of the profiles is the face's (the far edge, seen on every profile, explains more); ``fit`` (the tracer's) is kept when it already
+    lies inside like that, or when there is no such edge."""
+    P, R = (np.asarray(cur[k], float) for k in ("P", "R"))
+    O = np.asarray(cur["O"], float)
+    out = (P - O) / max(float(np.hypot(*(P - O))), 1e-9)
+    a, b = P + 0.1 * (R - P), R - 0.1 * (R - P)
+    mid = 0.5 * (a + b)
+
+    def offset(abc):  # where the line crosses the tip's middle normal, outwards (px)
+        den = float(abc[:2] @ out)
+        return -(float(abc[:2] @ mid) + float(abc[2])) / den if abs(den) > 1e-6 else np.inf
+    if fit is not None and fit.ok and offset(fit.abc) <= -0.5 * wall_px:
+        return fit
+    found, n = _straight_edges(gray, a, b, reach, rng, OUTER_LINES)
+    if not found:
+        return fit
+    inside = [f for f in found if f.inliers >= TIP_FACE_SHARE * n and -reach <= offset(f.abc) <= -0.5 * wall_px]
+    if not inside:
+        return fit
+    best = max(inside, key=lambda f: offset(f.abc))
+    return replace(best, ok=True)
 
 
 def _line_through(corners: dict, name: str) -> np.ndarray:

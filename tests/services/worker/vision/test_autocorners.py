@@ -244,3 +244,29 @@ def test_a_coded_upper_edge_turns_about_its_shoulder_stretch_onto_its_tip_stretc
     assert np.max(np.hypot(*(quad - truth).T)) < 0.5
     assert 0.0 < sigma < 1.0
     assert ac._upper_pivot(img, truth, bladefind.BladeModel(blank)) is None  # no tip stretch known
+
+
+def test_a_tip_whose_groove_runs_out_is_placed_on_the_face_beside_the_groove():
+    """Under tilt the tip's wall shows beyond the face; where a track's groove runs out at the tip
+    the profiles see only the wall's far edge, the line through most of them. The face edge
+    beside the groove, half a wall or more inside the silhouette, is the tip."""
+    blank = seeded_blanks()["TRK-A"]
+    length = 990.0
+    width = length * blank.width / blank.length
+    cx, cy, wall = 799.5, 599.5, 20.0
+    x0, x1, top, bottom = cx - length / 2, cx + length / 2, cy - width / 2, cy + width / 2
+    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
+    img = np.full((1200, 1600), 200.0, np.float32)  # a pale table
+    across = (ys >= top) & (ys <= bottom)
+    img[across & (xs >= x0) & (xs <= x1 + wall)] = 70.0  # the tip's wall, dark metal in shade
+    img[across & (xs >= x0) & (xs <= x1)] = 150.0  # the face
+    img[(ys >= top + 0.3 * width) & (ys <= top + 0.75 * width) & (xs >= x0 + 0.5 * length) & (xs <= x1)] = 70.0  # the groove
+    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 2.0, img.shape).astype(np.float32)
+    silhouette = {"O": (x0, bottom), "P": (x1 + wall, bottom), "R": (x1 + wall, top), "Q": (x0, top)}
+    fit = ac._tip_face(img, silhouette, None, 0.8 * wall, 1.2 * wall + 2, np.random.default_rng(0))
+    assert fit is not None and fit.ok
+    a, b, c = fit.abc
+    for y in (top, bottom):
+        assert abs(a * x1 + b * y + c) < 0.5
+    # a tip traced on the face already stays
+    assert ac._tip_face(img, silhouette, fit, 0.8 * wall, 1.2 * wall + 2, np.random.default_rng(0)) is fit
