@@ -22,6 +22,12 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
    photo).
 
+A coded upper edge is straight for a few mm next to the shoulder (its place) and again where
+the last cut has risen back before the tip: it is turned about the first stretch onto the
+second (its direction), after the silhouette trace and again once the face pass has placed
+the tip. Where a track's groove runs out at the tip, the tip's face edge is taken beside the
+groove, not the wall's far edge that the groove's profiles see.
+
 The camera (``camera_check``) repairs one line twice: a silhouette outline no centred camera
 sees as the blank's rectangle gets each of its lines searched again over a wide band (the
 others kept) and takes the photo's straight edge with which the camera believes it (a lower
@@ -42,12 +48,12 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from services.worker.bitting.snap import flank_slope
 from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
-from services.worker.bitting.snap import flank_slope
 from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = rf.CORNER_NAMES
@@ -322,58 +328,6 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     ln = float(np.hypot(*(quad[1] - quad[0])))
     new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
     return new if new_cost <= ENDS_GAIN * cost else quad
-
-
-AXIS_BAND = (-0.35, 0.5)  # of the width from the lower edge: where a coded blade's long edges lie uncut (wall, shadow, grooves)
-AXIS_SPAN = (0.12, 0.88)  # of the length: the stretch they are traced on (clear of the handle and the tip)
-AXIS_LINES = 6  # long straight edges sought in that band
-AXIS_SUPPORT = 0.3  # share of the profiles a long edge must explain
-AXIS_MIN_OFFSET = 0.1  # of the width: a long edge closer than this to the lower edge says little about its convergence
-
-
-def _convergence(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, rng) -> tuple[float, float, int] | None:
-    """How fast lines along the blade converge towards the lower edge's vanishing point.
-
-    Every long straight edge of a blade runs along it (its face's and back's edges, its
-    grooves, their shadows), so in the photo they all meet the lower edge at one vanishing
-    point: a line's distance from the lower edge falls linearly along it, d(x) = d(0) (1 - c x)
-    (x along O → P from O, px). Each long edge found in the blade's uncut band gives c; the
-    weighted median and its spread are returned with the number of edges, None without two."""
-    O, P, R, Q = quad
-    L = float(np.hypot(*(P - O)))
-    u = (P - O) / max(L, 1e-9)
-    n = np.array([-u[1], u[0]])
-    if (Q - O) @ n < 0:
-        n = -n
-    w = 0.5 * float((Q - O) @ n + (R - P) @ n)
-    if L < 20 or w < 5:
-        return None
-    lo, hi = AXIS_BAND
-    mid, half = 0.5 * (lo + hi) * w, 0.5 * (hi - lo) * w
-    a, b = O + AXIS_SPAN[0] * L * u + mid * n, O + AXIS_SPAN[1] * L * u + mid * n
-    found, nprof = _straight_edges(gray, a, b, half, rng, AXIS_LINES)
-    cs, ws = [], []
-    for fit in found:
-        if fit.inliers < AXIS_SUPPORT * nprof:
-            continue
-        # the line in the lower edge's frame: d(x) = -(A x + C) / B
-        A, B = float(fit.abc[:2] @ u), float(fit.abc[:2] @ n)
-        C = float(fit.abc[:2] @ O + fit.abc[2])
-        if abs(B) < 1e-6:
-            continue
-        d0, d1 = -C / B, -(A * L + C) / B
-        if min(abs(d0), abs(d1)) < AXIS_MIN_OFFSET * w or d0 * d1 <= 0:
-            continue
-        cs.append((1.0 - d1 / d0) / L)
-        ws.append(d0 * d0 * fit.inliers)  # a line far from the lower edge measures c best
-    if len(cs) < 2:
-        return None
-    cs, ws = np.array(cs), np.array(ws)
-    k = np.argsort(cs)
-    cum = np.cumsum(ws[k]) / ws.sum()
-    c = float(cs[k][np.searchsorted(cum, 0.5)])
-    spread = float(np.sqrt(np.sum(ws * (cs - c) ** 2) / ws.sum()))
-    return c, spread, len(cs)
 
 
 def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) -> tuple[np.ndarray, float] | None:
