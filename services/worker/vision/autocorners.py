@@ -22,6 +22,12 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
    photo).
 
+A coded upper edge is straight for a few mm next to the shoulder (its place) and again where
+the last cut has risen back before the tip: it is turned about the first stretch onto the
+second (its direction), after the silhouette trace and again once the face pass has placed
+the tip. Where a track's groove runs out at the tip, the tip's face edge is taken beside the
+groove, not the wall's far edge that the groove's profiles see.
+
 The camera (``camera_check``) repairs one line twice: a silhouette outline no centred camera
 sees as the blank's rectangle gets each of its lines searched again over a wide band (the
 others kept) and takes the photo's straight edge with which the camera believes it (a lower
@@ -37,17 +43,18 @@ when a centred camera sees the outline square but with another aspect than the b
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
+from services.worker.bitting.snap import flank_slope
 from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
-from shared.schemas.blank import BlankSpec
+from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = rf.CORNER_NAMES
 MID_SIDE = 800  # longest side (px) of the photo the outlines are rescored on
@@ -61,6 +68,7 @@ FACE_PASSES = 3  # face passes from the silhouette, each with the camera of the 
 WALL_REACH = 0.7  # of the blade's thickness: the widest wall the face pass reaches over (tilt ~35 deg)
 WALL_MAX = 1.0  # of the blade's thickness: the widest wall believed (tilt 45 deg)
 WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges with the face edge)
+TIP_FACE_SHARE = 0.25  # of the tip's profiles: the face beside a groove's run-out must still explain this many
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 1  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
 WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
@@ -74,6 +82,12 @@ CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
 ENDS_COST = 0.02  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
 ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
 ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
+TIP_CLEAR = 0.1  # of the width: how far from the tip a coded upper edge's profiles stay (the blurred corner)
+UPPER_TIP_MIN = 0.02  # of the length: the shortest uncut stretch next to the tip worth tracing
+PIVOT_REACH = 0.15  # of the width: how far the tip stretch's profiles search beside the upper line
+PIVOT_MIN_PROFILES = 6  # profiles (2 px apart) the tip stretch must hold
+PIVOT_SUPPORT = 0.5  # share of them the turned line must pass within 1 px of an edge on
+PIVOT_SNR = rf.FACE_SNR  # noise levels an edge on them needs (an upper edge against a table of its shade is faint)
 
 
 @dataclass
@@ -161,6 +175,39 @@ def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, o
             return -(a * mid[0] + b * mid[1] + c) / den if abs(den) > 1e-6 else -np.inf
         best = max(strong, key=out_offset)
     return _Edge(best.abc, best.inliers / n)
+
+
+class _Blade(bladefind.BladeModel):
+    """The blank's proportions, and where a coded upper edge is uncut next to the tip."""
+
+    def __init__(self, blank: BlankSpec):
+        super().__init__(blank)
+        self.blank = blank
+        self.upper_tip = _upper_tip_uncut(blank)
+
+
+def _upper_wall_px(quad: np.ndarray, m: _Blade, shape: tuple[int, ...]) -> float:
+    """The widest side wall (px) the outline's camera sees outside its upper edge (< 0: hidden)."""
+    blank = m.blank
+    H = homography(rf.blade_frame(blank), quad)
+    base, nrm, _ = rf.line_profiles(blank, "upper", 1.0)
+    wall = -rf.FACE_SIDE["upper"] * wall_offsets(H, (shape[1], shape[0]), blank.thickness, base, np.tile(nrm, (len(base), 1)))
+    return float(np.max(wall)) * rf.px_per_mm(H, blank)
+
+
+def _upper_tip_uncut(blank: BlankSpec) -> tuple[float, float] | None:
+    """(from, to), shares of the length: the stretch next to the tip where a code machine leaves
+    the upper edge at full height (the last cut's flank has risen back before the tip) for a
+    last cut of the middle depth; None for a blank without a coded upper edge or without room.
+    Deeper last cuts reach into it on their flank, which is no straight line along the edge."""
+    bt = blank.bitting
+    if bt is None or blank.cut is Cut.track or blank.cut is Cut.double_edge:
+        return None
+    last = bt.first_cut + (bt.cuts - 1) * bt.spacing
+    root = float(np.median(bt.depths))
+    full = last + 0.5 * bt.root_flat + max(blank.width - root, 0.0) / flank_slope(bt)
+    t0, t1 = full / blank.length, 1.0 - TIP_CLEAR * blank.width / blank.length
+    return (t0, t1) if t1 - t0 >= UPPER_TIP_MIN else None
 
 
 def _segments(quad: np.ndarray, m: bladefind.BladeModel) -> dict[str, tuple]:
@@ -283,6 +330,89 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 
+def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) -> tuple[np.ndarray, float] | None:
+    """A coded upper edge turned about its shoulder stretch onto its uncut stretch at the tip.
+
+    Next to the shoulder a coded edge is straight for a few mm only, so the upper line fitted
+    there knows its place but hardly its direction: carried to the tip its error grows ~20-fold.
+    Next to the tip the edge has risen back to full height (``_upper_tip_uncut``). Of the lines
+    through the shoulder stretch's middle (the pivot), the one most of the tip stretch's profiles
+    see an edge on is the upper edge: a groove or a wall's far edge beside it runs parallel, not
+    through the pivot, and a deeper last cut's flank is no straight line. (outline with R and Q
+    on that line, the new R's standard error px) or None where the tip stretch does not agree.
+    """
+    tip = getattr(m, "upper_tip", None)
+    if tip is None:
+        return None
+    O, P, R, Q = quad
+    d = R - Q
+    ln = float(np.hypot(*d))
+    w = float(np.hypot(*(Q - O)))
+    if ln < 20 or w < 5:
+        return None
+    u = d / ln
+    nrm = np.array([-u[1], u[0]])
+    if (Q - O) @ nrm < 0:
+        nrm = -nrm  # outwards, away from the blade
+    pivot = Q + 0.5 * (m.upper_uncut[0] + m.upper_uncut[1]) * d
+    s = np.arange(tip[0] * ln, tip[1] * ln, 2.0)
+    if len(s) < PIVOT_MIN_PROFILES:
+        return None
+    base = Q + s[:, None] * u
+    hits = find_edges(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), PIVOT_REACH * w, 0.5, k=4)
+    off = hits.offset
+    # a faint edge counts: only one that most profiles see on one line through the pivot wins
+    good = np.isfinite(off) & (hits.strength >= PIVOT_SNR * hits.noise)
+    if not good.any():
+        return None
+    lever = s - float((pivot - Q) @ u)  # px from the pivot along the line
+    slope = np.where(good, np.nan_to_num(off) / lever[:, None], np.nan)  # the turn that puts each candidate on the line
+    cand = slope[good]
+    resid = np.abs(np.nan_to_num(off)[None] - cand[:, None, None] * lever[None, :, None])  # (cand, profile, k)
+    near = good[None] & (resid <= 1.0)
+    support = near.any(axis=2).sum(axis=1)
+    strong = support >= max(PIVOT_SUPPORT * len(s), 0.5 * support.max())
+    if not strong.any():
+        return None
+    # beside the face edge the photo may show the side wall's far edge (outside it, where the
+    # camera sees the wall) or a groove (inside it): the same rule as the face pass's
+    outer = cand * np.sign(lever.mean())  # px outwards at the stretch
+    wall = _upper_wall_px(quad, m, gray.shape)
+    j = int(np.argmin(np.where(strong, outer, np.inf)) if wall >= WALL_MIN_PX else np.argmax(np.where(strong, outer, -np.inf)))
+    # each profile's candidate closest to that turn, then the least-squares turn through the pivot
+    pick = np.argmin(np.where(near[j], resid[j], np.inf), axis=1)
+    use = near[j].any(axis=1)
+    o = np.nan_to_num(off)[np.arange(len(s)), pick][use]
+    lv = lever[use]
+    k = float(np.sum(lv * o) / np.sum(lv * lv))
+    rms = float(np.sqrt(np.mean((o - k * lv) ** 2)))
+    e = u + k * nrm
+    e = e / np.hypot(*e)
+    line = np.array([-e[1], e[0], 0.0])
+    line[2] = -line[:2] @ pivot
+    tip_line = _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), "tip")
+    sh_line = _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), "shoulder")
+    r, q = intersect(line, tip_line), intersect(line, sh_line)
+    if r is None or q is None:
+        return None
+    out = quad.copy()
+    out[2], out[3] = r, q
+    # at R the turn's error, carried from the stretch's middle to R
+    sigma = rms / np.sqrt(len(o)) * float(np.hypot(1.0, (ln - float((pivot - Q) @ u)) / max(float(np.mean(np.abs(lv))), 1e-9)))
+    return out, sigma
+
+
+def _turn_upper(gray: np.ndarray, face: dict, sigma: dict, m: bladefind.BladeModel, f_fine: float) -> tuple[dict, dict]:
+    """``face`` (px of ``gray``) with R and Q on the turned upper edge where ``_upper_pivot``
+    finds it; R's sigma (full-photo px, ``f_fine`` reduced/full) grows by the turn's error."""
+    turned = _upper_pivot(gray, rf.corners_array(face), m)
+    if turned is None:
+        return face, sigma
+    quad, s_r = turned
+    face = dict(face, R=(float(quad[2, 0]), float(quad[2, 1])), Q=(float(quad[3, 0]), float(quad[3, 1])))
+    return face, dict(sigma, R=float(np.hypot(sigma["R"], s_r / f_fine)))
+
+
 def _to_scale(quad: np.ndarray, f_from: float, f_to: float) -> np.ndarray:
     """Reduced-photo px at factor ``f_from`` → px at factor ``f_to`` (pixel centres)."""
     return (quad + 0.5) / f_from * f_to - 0.5
@@ -331,6 +461,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         # outline's camera is wrong, and the tip's faint-line search grows with the reach squared)
         reach = min(max(wall_px, WALL_REACH * blank.thickness * ppm), WALL_MAX * blank.thickness * ppm) + 2.0
         fits[name] = rf.trace_line(gray, H, blank, name, ppm, reach, rng)[0]
+        if name == "tip":
+            fits[name] = _tip_face(gray, cur, fits[name], wall_px, reach, rng)
         moved[name] = True
     nxt = {}
     for c in CORNER_NAMES:
@@ -345,6 +477,36 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         p = intersect(lines[0], lines[1]) if lines[0] is not None and lines[1] is not None else None
         nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * blank.width * ppm else cur[c]
     return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
+
+
+def _tip_face(gray: np.ndarray, cur: dict, fit, wall_px: float, reach: float, rng):
+    """The tip's face edge where the face reaches the tip only beside a groove (a track key).
+
+    Profile by profile the face edge is the one furthest inside, but where a groove runs out
+    at the tip there is no face: the profiles there see only the wall's far edge, and the line
+    through most profiles is that far edge. Of the straight edges across the whole tip, the
+    outermost one at least half the predicted wall inside the silhouette ``cur`` that explains a
+    quarter of the profiles is the face's (the far edge, seen on every profile, explains more); ``fit`` (the tracer's) is kept when it already
+    lies inside like that, or when there is no such edge."""
+    P, R = (np.asarray(cur[k], float) for k in ("P", "R"))
+    O = np.asarray(cur["O"], float)
+    out = (P - O) / max(float(np.hypot(*(P - O))), 1e-9)
+    a, b = P + 0.1 * (R - P), R - 0.1 * (R - P)
+    mid = 0.5 * (a + b)
+
+    def offset(abc):  # where the line crosses the tip's middle normal, outwards (px)
+        den = float(abc[:2] @ out)
+        return -(float(abc[:2] @ mid) + float(abc[2])) / den if abs(den) > 1e-6 else np.inf
+    if fit is not None and fit.ok and offset(fit.abc) <= -0.5 * wall_px:
+        return fit
+    found, n = _straight_edges(gray, a, b, reach, rng, OUTER_LINES)
+    if not found:
+        return fit
+    inside = [f for f in found if f.inliers >= TIP_FACE_SHARE * n and -reach <= offset(f.abc) <= -0.5 * wall_px]
+    if not inside:
+        return fit
+    best = max(inside, key=lambda f: offset(f.abc))
+    return replace(best, ok=True)
 
 
 def _line_through(corners: dict, name: str) -> np.ndarray:
@@ -372,7 +534,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     hyps = bladefind.search(small, blank, top=VERIFY_TOP)
     if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
-    m = bladefind.BladeModel(blank)
+    m = _Blade(blank)
     rng = np.random.default_rng(0)
     ctx = bladefind.context(mid, blank)
     fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small, ctx) for h in hyps), key=lambda h: -h.score)
@@ -389,6 +551,9 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    turned = _upper_pivot(fine_gray, quad_fine, m)
+    if turned is not None:
+        quad_fine = turned[0]
     # its own random draws: an outline the camera believes is traced exactly as before
     quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
     quad_full = _to_scale(quad_fine, f_fine, 1.0)
@@ -414,6 +579,9 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
             if max(cr.moved_px.values()) < 0.05 * f_fine:
                 break
+        # a coded upper edge's direction from both its uncut stretches, now that the tip is
+        # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
+        face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
         # its own random draws, like the silhouette's repair
         quad_face = rf.corners_array(face)
         ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
@@ -421,6 +589,7 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
             cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
             face, modes = cr.corners, cr.mode
             sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
+            face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
         corners = _scale_corners(face, f_fine, 1.0)
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
