@@ -153,8 +153,9 @@ TRACE_AGREE_PX = 3.5
 def _on_blade(edge_mm: np.ndarray, blank: BlankSpec) -> np.ndarray:
     """Blade-frame points (n, 2) mm within the blade: x in 0..length, y clamped to 0..width."""
     p = np.asarray(edge_mm, float)
-    p = p[(p[:, 0] >= 0.0) & (p[:, 0] <= blank.length)]
-    return np.column_stack([p[:, 0], np.clip(p[:, 1], 0.0, blank.width)])
+    # an end carried on to x = 0 may land a rounding error short of it: that point is the end's
+    p = p[(p[:, 0] >= -1e-9) & (p[:, 0] <= blank.length + 1e-9)]
+    return np.column_stack([np.clip(p[:, 0], 0.0, blank.length), np.clip(p[:, 1], 0.0, blank.width)])
 
 
 def _keep_inside_blade(points_px: np.ndarray, blank: BlankSpec, corners: dict) -> tuple[list, float]:

@@ -217,9 +217,15 @@ def wall_depth(blank: BlankSpec) -> float:
 def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], split: float | None) -> dict:
     """The curves, name -> Trace, with one polarity for the whole key. Beyond ``split`` (a
     track's division) the groove goes through: its walls are the blade's whole thickness and
-    what shows through it is the table, so either polarity counts there."""
+    what shows through it is the table, so either polarity counts there.
+
+    A track's second pass denies support to a point with a clear parallel edge inside it
+    (``edge_search``'s ``inner_rule``): its wall's two edges, face | wall and wall | floor, are of
+    the same metal and light, and the inner one is the face's. (A double edge's far edge is against
+    the table, of any shade; an edge cut's is the code's or the table's.)"""
+    track = blank.cut is Cut.track
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
-                               wall_depth(blank), x_range, split, blank.thickness, open_tip=blank.cut is Cut.track)
+                               wall_depth(blank), x_range, split, blank.thickness, open_tip=track, inner_rule=track)
                 for n in blank.cut.curves}
     # The walls depend on the edge's slope, which a path's step (0 or 1 row per column on a
     # flank of slope 0.6) does not give: traced once with the walls at the step, then again

@@ -18,8 +18,9 @@ Three things the photo shows beside a face edge are handled by the model, not by
   the edge found one wall's width outwards, so the face edge (face + wall's far edge) beats the
   wall's far edge (far edge + table), and a path on the bare face a wall's width inside the
   only edge there gets nothing (the far edge confirms a face edge, it does not make one); and,
-  at full resolution, a path with a clear parallel edge inside it, up to about a wall's width
-  away, is on the far edge itself, the inner one being the face's: it gets nothing (``_inner_copy``);
+  at full resolution (for a track's groove, on any raster), a path with a clear parallel edge
+  inside it, up to about a wall's width away, is on the far edge itself, the inner one being the
+  face's: it gets nothing (``_inner_copy``);
 - the warding grooves of the blank's profile draw straight lines along x on the face: a flat
   path on one of them is not credited (a cut's root cannot be told from a warding line there);
 - the blade's outer edges, and the other curve: the caller gives the band of y the curve can
@@ -67,9 +68,12 @@ RIBBON_RISE = 1  # rows per column a path in the ribbon may rise against the tra
 # are alike in contrast, where a scratch on the face is much fainter), at most the predicted wall plus
 # WALL_ERR_FRAC of the parallax's whole length away (the camera from four corners misjudges the
 # parallax by that much: 3 rows predicted where the far edge is 10 away, at 13 degrees of tilt), is
-# on the far edge, and gets no support there. Applied only in the full-resolution ribbon (on the
-# halved raster the two crests of a narrow wall are one; applied in a halved raster's passes it
-# made them agree where they should part, and lost flags: docs/vision.md, round 5).
+# on the far edge, and gets no support there. Applied in the full-resolution ribbon (on the halved
+# raster the two crests of a narrow wall are one), and for a track's curves also in the traced
+# raster's second pass (``edge_search``'s ``inner_rule``): a groove wall's far edge is wall against
+# the groove's floor, the face's own metal, so the two edges are alike wherever the wall shows. A
+# double edge's far edge is wall against the table, of any shade: there the rule lost a curve on
+# our check seeds (docs/vision.md, round 5).
 INNER_RATIO = 0.5
 WALL_ERR_FRAC = 0.5
 
@@ -368,6 +372,7 @@ def edge_search(
     depth_beyond: float | None = None,
     open_tip: bool = False,
     near: tuple[np.ndarray, np.ndarray] | None = None,
+    inner_rule: bool = False,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
 
@@ -383,6 +388,10 @@ def edge_search(
     ``near`` (x, y) mm: a path found on the halved raster of a sharp photo; the search is then at
     the photo's full resolution in a ribbon along it, the path kept within ``CORRIDOR_PX`` of it,
     with the walls at its slope (``EdgeSearch.solve_near``).
+
+    ``inner_rule``: the supports rebuilt at a traced curve's slope (``EdgeSearch.at_slope``) deny a
+    point with a clear parallel edge inside it (``_inner_copy``) on this raster too, as a ribbon's
+    always do: for a curve whose wall's far edge looks like its face edge (a track's groove).
     """
     x0, x1 = x_range if x_range is not None else (0.0, blank.length)
     size = (gray.shape[1], gray.shape[0])
@@ -482,7 +491,7 @@ def edge_search(
             visible = out * wall > WALL_MIN_PX / ppm
             bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int), rs), 0.0)
             shadowed = None
-            if slope is not None and near is not None:
+            if slope is not None and (near is not None or inner_rule):
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
                 flat_ward = (np.abs(m) <= WARDING_MAX_SLOPE) & near_ward
                 shadowed = _inner_copy(a, crest & ras.step & inner_ok & ~flat_ward,

@@ -182,3 +182,17 @@ def test_a_curve_is_kept_on_the_blade_and_a_big_move_back_lowers_its_confidence(
     assert back[:, 1].max() <= blank.width + 1e-6 and moved == pytest.approx(0.8, abs=1e-3)
     inside = apply_h(H, np.array([[0.0, 7.0], [blank.length, 7.0]]))
     assert _keep_inside_blade(inside, blank, corners) == ([tuple(map(float, p)) for p in inside], 0.0)
+
+
+def test_a_found_curves_end_a_rounding_error_short_of_the_shoulder_is_kept_at_it():
+    # a track's end carried on to x = 0 can land at x = -1e-16; dropping that point left the curve
+    # starting 0.05 mm in, and the pipeline then carried its first y back to x = 0, above the other
+    # curve there (the two crossed at the shoulder: a user error for curves nobody clicked)
+    from services.worker.vision.annotate import _on_blade
+
+    blank = BlankSpec.model_validate(json.loads((REPO / "shared/seed/blanks.json").read_text())[0])
+    edge = np.array([[-1.1e-16, 4.6], [0.05, 4.7], [blank.length / 2, 9.9], [blank.length + 1e-12, 1.0],
+                     [blank.length + 0.1, 1.0], [-0.1, 1.0]])
+    on = _on_blade(edge, blank)
+    assert on[0].tolist() == [0.0, 4.6] and on[-1, 0] == blank.length and len(on) == 4
+    assert on[2, 1] == min(9.9, blank.width)

@@ -278,3 +278,20 @@ def test_a_sharp_photos_path_is_placed_again_on_the_face_edge_not_a_narrow_walls
         err = (y - np.interp(es.raster.x, x, true)) * ppm
         assert np.max(np.abs(err)) < 1.5 and np.median(np.abs(err)) < 0.35, off_px  # the far edge is 4 px out
         assert np.max(np.abs(y - np.interp(es.raster.x, x, true + off_px / ppm))) * ppm <= CORRIDOR_PX + 1e-6
+
+
+def test_a_tracks_second_pass_takes_the_inner_of_a_walls_two_alike_edges_at_2_mp():
+    """A 2 MP photo is traced at its own resolution, without a ribbon: a groove wall 4 px wide
+    under a track's upper curve shows two alike edges (face | wall, wall | floor). With the inner
+    rule the second pass takes the face's, the inner one; without it, it may settle on the far one."""
+    blank, ppm = BLANKS["TRK-A"], 18.0
+    img, H = _narrow_wall_photo(blank, ppm, 4.0)
+    errs = {}
+    for rule in (False, True):
+        es = edge_search(img, H, ppm, blank, curve_band(blank, "upper"), face_side(blank, "upper"),
+                         wall_depth(blank), (1.0, blank.length - 1.0), inner_rule=rule)
+        first = es.solve(1.0)
+        second = es.at_slope(first.y).solve(1.0)
+        errs[rule] = (second.y - (5.0 + 0.25 * np.sin(es.raster.x / 2))) * ppm
+    assert np.max(np.abs(errs[True])) < 1.5 and np.median(np.abs(errs[True])) < 0.5
+    assert np.median(errs[False]) < -2.0  # the far edge, 4 px out (below the upper curve)
