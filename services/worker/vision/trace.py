@@ -526,13 +526,25 @@ def _inner_copy(a: np.ndarray, crest: np.ndarray, noise: float, lo_j: np.ndarray
     r0, r1 = (0, R) if rows is None else (rows.start, rows.stop)
     strong = np.where(crest & (a >= INNER_SNR * noise), a, 0.0).astype(np.float32)
     inner = np.zeros((C, r1 - r0), np.float32)
-    for j in range(max(1, int(np.min(lo_j, initial=1))), min(int(np.max(hi_j, initial=0)), R - 1) + 1):
-        src = np.arange(r0, r1) + int(inward) * j  # the rows j inside the judged ones
-        valid = (src >= 0) & (src < R)
-        if not valid.any():
-            continue
-        cols = ((lo_j <= j) & (hi_j >= j))[:, None]
-        np.maximum(inner, np.where(cols & valid[None, :], strong[:, np.clip(src, 0, R - 1)], 0.0), out=inner)
+    lo = np.maximum(np.asarray(lo_j, int), 1)
+    hi = np.minimum(np.asarray(hi_j, int), R - 1)
+    # per run of columns with one (lo, hi): the strongest edge lo..hi rows inwards is a running max
+    # over hi - lo + 1 rows (one dilation) of the raster shifted lo rows: a pass over the raster,
+    # however far the wall reaches
+    for l, h in {(int(u), int(v)) for u, v in zip(lo, hi, strict=True) if u <= v}:
+        cols = np.flatnonzero((lo == l) & (hi == h))
+        src = strong[cols]
+        shifted = np.zeros_like(src)
+        if inward > 0:
+            shifted[:, :R - l] = src[:, l:]
+        else:
+            shifted[:, l:] = src[:, :R - l]
+        n = h - l + 1
+        kernel = np.ones((1, n), np.uint8)
+        # inwards +1: rows r .. r + n - 1 of the shifted raster; -1: r - n + 1 .. r
+        run = cv2.dilate(shifted, kernel, anchor=(0 if inward > 0 else n - 1, 0),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        inner[cols] = run[:, r0:r1]
     found = np.zeros((C, R), bool)
     found[:, r0:r1] = (inner > 0) & (inner >= INNER_RATIO * a[:, r0:r1])
     return found
