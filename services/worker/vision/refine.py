@@ -47,6 +47,8 @@ FAINT_MIN_SNR = 2.1  # ... and it is at least this many noise levels above the b
 UNCUT_PX = 3.0  # a bitted edge is uncut where its clicked curve stays this close to it (three clicks sigma)
 RUN_MIN_MM = 1.0  # an uncut run at least this long; shorter is the crest between two cuts
 TIP_MARGIN_MM = 0.4  # the tip's profiles keep this far from where a curve meets it
+TIP_END_MM = 0.15  # ... and this far from the long edges (their corner's blur), but at least
+TIP_END_PX = 6.0  # ... this many px: a tip often stands out only over a short clean stretch next to a corner
 SEARCH_PX = (6.0, 3.5)  # half-range of the corner line search, first and second pass
 WALL_MIN_PX = 1.5  # a wall narrower than this merges with the face edge in the blur
 LINE_MIN_SHARE = 0.5  # a boundary line must explain at least half the profiles that saw an edge
@@ -134,11 +136,13 @@ class CornerRefinement:
 FACE_SIDE = {"lower": +1.0, "upper": -1.0, "tip": -1.0, "shoulder": -1.0}
 
 
-def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tuple[np.ndarray, np.ndarray, float]:
+def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None, ppm: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Base points (n, 2) mm, a shared unit normal, and the expected length (mm) of one edge.
 
     ``tip_face``: the (y0, y1) mm bands where the face reaches the tip (from the clicked
     curves): elsewhere the tip's profiles would see a cut's edge or a groove's floor.
+    ``ppm``: the photo's scale; with it the tip is searched up to ``TIP_END_MM`` (at least
+    ``TIP_END_PX``) from the long edges, without it from a tenth of the width.
     """
     L, w = blank.length, blank.width
     if name in ("lower", "upper"):
@@ -146,7 +150,8 @@ def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None) -> tupl
         y = 0.0 if name == "lower" else w
         return np.column_stack([xs, np.full_like(xs, y)]), np.array([0.0, 1.0]), L
     if name == "tip":
-        ys = np.arange(0.1 * w, 0.9 * w, ds)
+        m = 0.1 * w if ppm is None else max(TIP_END_MM, TIP_END_PX / ppm)
+        ys = np.arange(m, w - m, ds)
         if tip_face is not None:
             ys = ys[np.any([(ys >= a) & (ys <= b) for a, b in tip_face], axis=0)] if tip_face else ys[:0]
         return np.column_stack([np.full_like(ys, L), ys]), np.array([1.0, 0.0]), (len(ys) * ds if tip_face is not None else w)
@@ -169,7 +174,7 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     see a shallow cut's root, which can pull a line carried from a short run to the tip.
     The whole edge's profiles are still read (the gradient's noise is measured over them)."""
     ds = 2.0 / ppm  # a profile every 2 px
-    base, nrm, expected = line_profiles(blank, name, ds, tip_face)
+    base, nrm, expected = line_profiles(blank, name, ds, tip_face, ppm)
     if len(base) < 4:
         return None, noise
     step = 0.5 / ppm
