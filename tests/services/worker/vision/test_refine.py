@@ -251,3 +251,31 @@ def test_a_short_uncut_run_gives_a_loose_line_but_not_a_trusted_one():
     assert fit is not None and fit.loose and not fit.ok
     edge_px = np.ceil(300.0 - w * ppm) - 0.5  # between the last table row and the first face row
     assert abs(fit.abc @ np.array([60.0 + 2.0 * ppm, edge_px, 1.0])) < 0.1  # on the edge
+
+
+def test_a_tip_seen_only_next_to_its_corner_is_still_a_line():
+    """The face reaches the tip only over its first 1.3 mm above the lower edge (beyond, a cut
+    that the table shows through): the tip is searched up to 0.15 mm from the lower edge, so that
+    short clean stretch still gives a trusted line on the tip, supported over the whole stretch
+    (from a tenth of the width only its last 0.45 mm would be searched)."""
+    import cv2
+
+    from services.worker.vision.refine import line_profiles, trace_line
+
+    blank = BLANKS["KW1"]
+    L, w, ppm = blank.length, blank.width, 40.0
+    H = np.array([[ppm, 0.0, 60.0], [0.0, -ppm, 400.0], [0.0, 0.0, 1.0]])
+    yy, xx = np.mgrid[0:460, 0:int(L * ppm) + 120].astype(float)
+    x, y = (xx - 60.0) / ppm, (400.0 - yy) / ppm
+    face = (x >= 0) & (x <= L) & (y >= 0) & (y <= w)
+    table = np.where((x > L) & (y > 1.3), 180.0, 60.0)  # beyond the cut the tip has no contrast
+    img = cv2.GaussianBlur(np.where(face, 180.0, table).astype(np.float32), (0, 0), 1.0)
+    img += np.random.default_rng(0).normal(0, 2.0, img.shape).astype(np.float32)
+    fit, _ = trace_line(img, H, blank, "tip", ppm, 6.0, np.random.default_rng(0), tip_face=[(0.0, 1.3)])
+    assert fit is not None and fit.ok
+    assert fit.spread >= 0.9 * ppm  # its support runs from next to the corner (0.85 mm from a tenth of the width)
+    edge_px = np.floor(60.0 + L * ppm) + 0.5  # between the last face column and the first table column
+    assert abs(fit.abc @ np.array([edge_px, 400.0 - 0.5 * ppm, 1.0])) < 0.2  # on the tip
+    # without the photo's scale (the automatic corners' coarse layout) the tip keeps a tenth of the width clear
+    base, _, _ = line_profiles(blank, "tip", 0.1)
+    assert base[0, 1] >= 0.1 * w - 1e-9 and base[-1, 1] <= 0.9 * w
