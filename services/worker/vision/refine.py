@@ -141,8 +141,8 @@ def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None, ppm: fl
 
     ``tip_face``: the (y0, y1) mm bands where the face reaches the tip (from the clicked
     curves): elsewhere the tip's profiles would see a cut's edge or a groove's floor.
-    ``ppm``: the photo's scale; with it the tip is searched up to ``TIP_END_MM`` (at least
-    ``TIP_END_PX``) from the long edges, without it from a tenth of the width.
+    ``ppm``: the photo's scale; with it and ``tip_face`` the tip is searched up to ``TIP_END_MM``
+    (at least ``TIP_END_PX``) from the long edges, otherwise from a tenth of the width.
     """
     L, w = blank.length, blank.width
     if name in ("lower", "upper"):
@@ -150,7 +150,9 @@ def line_profiles(blank: BlankSpec, name: str, ds: float, tip_face=None, ppm: fl
         y = 0.0 if name == "lower" else w
         return np.column_stack([xs, np.full_like(xs, y)]), np.array([0.0, 1.0]), L
     if name == "tip":
-        m = 0.1 * w if ppm is None else max(TIP_END_MM, TIP_END_PX / ppm)
+        # where the clicked curves say the face reaches the tip, up to the long edges; without
+        # them a tenth of the width stays clear (a cut or a double edge's bitting may end there)
+        m = 0.1 * w if ppm is None or tip_face is None else max(TIP_END_MM, TIP_END_PX / ppm)
         ys = np.arange(m, w - m, ds)
         if tip_face is not None:
             ys = ys[np.any([(ys >= a) & (ys <= b) for a, b in tip_face], axis=0)] if tip_face else ys[:0]

@@ -276,6 +276,7 @@ def test_a_tip_seen_only_next_to_its_corner_is_still_a_line():
     assert fit.spread >= 0.9 * ppm  # its support runs from next to the corner (0.85 mm from a tenth of the width)
     edge_px = np.floor(60.0 + L * ppm) + 0.5  # between the last face column and the first table column
     assert abs(fit.abc @ np.array([edge_px, 400.0 - 0.5 * ppm, 1.0])) < 0.2  # on the tip
-    # without the photo's scale (the automatic corners' coarse layout) the tip keeps a tenth of the width clear
-    base, _, _ = line_profiles(blank, "tip", 0.1)
-    assert base[0, 1] >= 0.1 * w - 1e-9 and base[-1, 1] <= 0.9 * w
+    # without the clicked curves (automatic corners and curves: a double edge's bitting may end at
+    # the tip's ends) or the photo's scale, the tip keeps a tenth of the width clear
+    for base, _, _ in (line_profiles(blank, "tip", 0.1), line_profiles(blank, "tip", 0.1, None, ppm)):
+        assert base[0, 1] >= 0.1 * w - 1e-9 and base[-1, 1] <= 0.9 * w
