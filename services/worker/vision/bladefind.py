@@ -48,6 +48,10 @@ BOTH_EDGES = 1.0  # weight of a double-edge blade's two uncut edge stretches (as
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
 SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
+REFIT_REACH = 0.25  # of the blade's width: how far from a hypothesis' edge the rescore seeks its line
+REFIT_TURN_DEG = 2.0  # ... and how far turned
+REFIT_MIN = 0.15  # of the blade's length: the least run of edge pixels the refit line must hold
+REFIT_ACROSS_DEG = 25.0  # how far an edge pixel's gradient may turn from the edge's normal and still vote
 
 
 @dataclass
@@ -376,13 +380,74 @@ def _hypothesis(strip: _Strip, sc: float, a0: float, a1: float, w: float, parts:
                            strip.n.copy(), w)
 
 
-def context(small: np.ndarray, blank: BlankSpec) -> tuple[np.ndarray, float, BladeModel]:
-    """(smoothed grey, edge cap, model): an edge as strong as the photo's 95th percentile counts fully."""
+def _grey_cap(small: np.ndarray) -> tuple[np.ndarray, float]:
+    """(smoothed grey, edge cap): an edge as strong as the photo's 95th percentile counts fully."""
     gray = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
     gray = cv2.GaussianBlur(gray, (0, 0), 0.8)
     mag = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0) / 8, cv2.Sobel(gray, cv2.CV_32F, 0, 1) / 8)
-    cap = float(max(np.percentile(mag, 95), 4.0))
-    return gray, cap, BladeModel(blank)
+    return gray, float(max(np.percentile(mag, 95), 4.0))
+
+
+def context(small: np.ndarray, blank: BlankSpec) -> tuple:
+    """(smoothed grey, edge cap, model, edge pixels) of a photo to rescore in.
+
+    The edge pixels (x, y, gradient direction and contrast, for ``refit_edge``) only for a blade cut on both edges,
+    else None.
+    """
+    gray, cap = _grey_cap(small)
+    m = BladeModel(blank)
+    if m.lower_straight:
+        return gray, cap, m, None
+    ys, xs = np.nonzero(_edge_map(gray))
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0)[ys, xs] / 8
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1)[ys, xs] / 8
+    g = np.maximum(np.hypot(gx, gy), 1e-6)
+    return gray, cap, m, (xs.astype(np.float32), ys.astype(np.float32), gx / g, gy / g, np.minimum(g / cap, 1.0))
+
+
+def refit_edge(pix: tuple[np.ndarray, ...], s0: np.ndarray, t0: np.ndarray, w: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(shoulder, tip) moved onto the strongest collinear run of edge pixels near the edge s0-t0.
+
+    A line found in a photo 2.5 times smaller is up to a pixel and a degree off there, several
+    pixels here: enough for the box along it to miss the edge it stands for and lose to a
+    worse-placed outline whose line happens to be right. Between the shoulder and the tip, within
+    ``REFIT_REACH`` of the width and ``REFIT_TURN_DEG`` of turn, the offset and angle holding the
+    most edge pixels (a Hough vote; on a cut edge the lands, since the roots lie at many depths)
+    is fitted by least squares to its own pixels. A pixel votes by its contrast (the blade's
+    outline against the table outvotes faint lines on its face), and only if its gradient is
+    across the edge (not a cut's flank). Too few pixels there: the edge is kept.
+    """
+    xs, ys, gx, gy, wt = pix
+    ln = float(np.hypot(*(t0 - s0)))
+    u = (t0 - s0) / max(ln, 1e-9)
+    n = np.array([-u[1], u[0]])
+    reach = max(REFIT_REACH * w, 3.0)
+    dx, dy = xs - s0[0], ys - s0[1]
+    a = dx * u[0] + dy * u[1]
+    b = dx * n[0] + dy * n[1]
+    keep = (a > 0.03 * ln) & (a < 0.97 * ln) & (np.abs(b) <= reach + 0.5 * ln * np.tan(np.radians(REFIT_TURN_DEG)))
+    keep[keep] = np.abs(gx[keep] * n[0] + gy[keep] * n[1]) >= np.cos(np.radians(REFIT_ACROSS_DEG))
+    a, b, wt = a[keep] / ln, b[keep], wt[keep]
+    if len(a) < REFIT_MIN * ln:
+        return s0, t0
+    # the line b = off + slope * (a - 0.5) (a as a share of the length): a vote in 1 px bins
+    slopes = np.tan(np.radians(np.linspace(-REFIT_TURN_DEG, REFIT_TURN_DEG, 41))) * ln
+    nb = int(2 * reach) + 1
+    off = b[None, :] - slopes[:, None] * (a[None, :] - 0.5)
+    idx = np.rint(off + reach).astype(np.intp)
+    ok = (idx >= 0) & (idx < nb)
+    votes = np.bincount((np.arange(len(slopes))[:, None] * nb + idx)[ok], np.broadcast_to(wt, idx.shape)[ok],
+                        minlength=len(slopes) * nb)
+    k = int(np.argmax(votes))
+    if votes[k] < 0.5 * REFIT_MIN * ln:
+        return s0, t0
+    slope, o = slopes[k // nb], k % nb - reach
+    near = np.abs(b - o - slope * (a - 0.5)) <= 1.5
+    if near.sum() < 8:
+        return s0, t0
+    sl, ic = np.polyfit(a[near] - 0.5, b[near], 1)  # least squares on the run's own pixels
+    return s0 + (ic - 0.5 * sl) * n, t0 + (ic + 0.5 * sl) * n
 
 
 def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: float,
@@ -393,12 +458,14 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
     in a window around it, one pixel at a time, so the tip, the shoulder and the width move to
     where this resolution puts them. ``ctx``: ``context(small, blank)``, computed once for many.
     """
-    gray, cap, m = ctx if ctx is not None else context(small, blank)
+    gray, cap, m, pix = ctx if ctx is not None else context(small, blank)
     s0 = (h.shoulder + 0.5) * scale - 0.5
     t0 = (h.tip + 0.5) * scale - 0.5
+    w = h.width * scale
+    if not m.lower_straight:  # only a cut edge's line comes from its short lands: refit it here
+        s0, t0 = refit_edge(pix, s0, t0, w)
     ln = float(np.hypot(*(t0 - s0)))
     u = (t0 - s0) / ln
-    w = h.width * scale
     hl = m.handle_len * w
     pad = 0.25 * ln
     B = int(w * (1 + m.over) * 1.2 + 6)
@@ -463,7 +530,8 @@ def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list) -> list[tu
 
 def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypothesis]:
     """The best blade outlines in a reduced BGR photo, best first (distinct outlines only)."""
-    gray, cap, m = context(small, blank)
+    gray, cap = _grey_cap(small)
+    m = BladeModel(blank)
     side = max(gray.shape)
     lmin, lmax = BLADE_SPAN[0] * side, BLADE_SPAN[1] * side
     wmax = lmax / (m.ratio * RATIO_BAND[0])

@@ -60,7 +60,7 @@ def test_a_double_edge_blades_uncut_edge_is_a_candidate_line(seed):
     lines from the half-size photo, fitted to the lands, run along its uncut edge."""
     blank = seeded_blanks()["DBL-A"]
     small, y0, y1, _ = _double_edge_photo(seed)
-    gray, _, _ = bladefind.context(small, blank)
+    gray, _, _, _ = bladefind.context(small, blank)
     known = bladefind.candidate_lines(gray)
     extra = bladefind._cut_edge_lines(small, gray, known)
     assert len(extra) <= bladefind.COARSE_LINES
@@ -80,3 +80,34 @@ def test_a_double_edge_blade_is_found_among_straight_clutter(seed):
     best = bladefind.search(small, blank, top=8)[0]
     truth = np.array([[x0, y1], [x0 + 112, y1], [x0 + 112, y0], [x0, y0]])
     assert float(np.max(np.hypot(*(best.quad - truth).T))) < 4
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_rescore_refits_a_cut_edge_line_to_its_lands(seed):
+    """A cut blade's line from the search is a few pixels and near a degree off at the rescore's
+    size; it is moved onto the uncut edge (the lands), not onto a cut root or a bar."""
+    blank = seeded_blanks()["DBL-A"]
+    small, y0, y1, x0 = _double_edge_photo(seed)
+    k = 2.5
+    mid = cv2.resize(small, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+    pix = bladefind.context(mid, blank)[3]
+    for y, off in ((y0 - 0.5, 5.0), (y1 + 0.5, -5.0)):
+        ye = (y + 0.5) * k - 0.5
+        s0 = np.array([(x0 + 0.5) * k - 0.5, ye + off])  # from the shoulder to the tip
+        t0 = np.array([(x0 + 112.5) * k - 0.5, ye + off - 0.6 * off])  # 3 px over 280: 0.6 degrees
+        s1, t1 = bladefind.refit_edge(pix, s0, t0, 30 * k)
+        assert abs(s1[1] - ye) < 1.0 and abs(t1[1] - ye) < 1.0
+        assert abs((s1 - s0) @ (t0 - s0)) < 1e-6 * np.hypot(*(t0 - s0)) ** 2 + 0.5  # moved across only
+
+
+def test_a_refit_without_edge_pixels_keeps_the_edge():
+    pix = tuple(np.zeros(0, np.float32) for _ in range(5))
+    s0, t0 = np.array([10.0, 20.0]), np.array([300.0, 40.0])
+    s1, t1 = bladefind.refit_edge(pix, s0, t0, 60.0)
+    assert s1 is s0 and t1 is t0
+
+
+def test_a_straight_edged_blanks_rescore_context_has_no_edge_pixels():
+    """Only a cut edge's line needs refitting: a straight edge's Hough line already runs on it."""
+    small, _, _, _ = _double_edge_photo(1)
+    assert bladefind.context(small, seeded_blanks()["KW1"])[3] is None
