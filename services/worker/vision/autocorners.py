@@ -52,7 +52,7 @@ from services.worker.bitting.snap import flank_slope
 from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
-from services.worker.vision.edges import find_edges, fit_line, homography, intersect, to_gray
+from services.worker.vision.edges import find_edges, fit_line, gradient_profiles, homography, intersect, to_gray
 from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec, Cut
 
@@ -82,6 +82,8 @@ CAMERA_SUPPORT = 0.35  # share of its profiles a candidate line must explain
 ENDS_COST = 0.02  # camera cost above which the face outline's ends are searched again (aspect ~0.8 % off)
 ENDS_REACH = 0.04  # of the blade's length: how far beside each end that search reaches
 ENDS_GAIN = 0.25  # share of the camera cost a new end must leave to be kept
+ENDS_FAINT = 6  # summed-profile (faint) lines tried beside the tip on that search
+FAINT_Z = 5.0  # how far above the noise such a line's summed gradient must stand (only a candidate: the camera judges)
 TIP_CLEAR = 0.1  # of the width: how far from the tip a coded upper edge's profiles stay (the blurred corner)
 UPPER_TIP_MIN = 0.02  # of the length: the shortest uncut stretch next to the tip worth tracing
 PIVOT_REACH = 0.15  # of the width: how far the tip stretch's profiles search beside the upper line
@@ -149,6 +151,50 @@ def _straight_edges(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: floa
         if abs(float(fit.abc[:2] @ u)) <= np.sin(np.radians(MAX_TURN_DEG)):
             found.append(fit)  # a line turned far from the outline's is another edge (a groove's end)
     return found, len(base)
+
+
+def _faint_edges(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, count: int,
+                 step: float = 2.0) -> list[np.ndarray]:
+    """Up to ``count`` straight edges near the segment p → q (px of ``gray``) within ``search`` px
+    that no single profile sees clearly (a tip of the table's shade): the lines along which the
+    gradient summed over all profiles peaks (either polarity), strongest first, each standing
+    ``FAINT_Z`` over the noise and 3 px or more from a stronger one; lines a x + b y + c = 0."""
+    d = q - p
+    ln = float(np.hypot(*d))
+    if ln < 4 or search < 2:
+        return []
+    u = d / ln
+    nrm = np.array([-u[1], u[0]])
+    base = p + np.arange(0.5 * step, ln, step)[:, None] * u
+    t, _, g, noise = gradient_profiles(gray, np.eye(3), base, np.tile(nrm, (len(base), 1)), search, 0.5)
+    a = np.abs(g)  # grey levels per px
+    bg = float(np.median(a))
+    s = (base - p) @ u / ln  # where each profile lies along the segment, 0..1
+    reach = search - 1.5
+    off = np.arange(-reach, reach + 1e-9, 1.0)  # the line's offset at the segment's middle
+    turn = np.arange(-1, 1 + 1e-9, 0.25) * np.tan(np.radians(MAX_TURN_DEG)) * ln  # offset change p → q
+    o = off[:, None, None] + turn[None, :, None] * (s - 0.5)[None, None, :]
+    f = np.clip((o - t[0]) / 0.5, 0, len(t) - 1.001)
+    i0 = f.astype(int)
+    w = f - i0
+    rows = np.arange(len(base))[None, None, :]
+    score = ((1 - w) * a[rows, i0] + w * a[rows, i0 + 1]).mean(axis=2)
+    k_turn = np.argmax(score, axis=1)
+    best = score[np.arange(len(off)), k_turn]
+    z = (best - bg) / noise * np.sqrt(len(base))  # profiles 2 px apart: about independent
+    peak = np.r_[False, (best[1:-1] >= best[:-2]) & (best[1:-1] >= best[2:]), False] & (z >= FAINT_Z)
+    lines, kept = [], []
+    for k in np.argsort(-np.where(peak, best, -np.inf))[:int(peak.sum())]:
+        if any(abs(off[k] - x) < 3.0 for x in kept):
+            continue
+        kept.append(off[k])
+        mid = p + 0.5 * d + off[k] * nrm
+        dirn = d + turn[k_turn[k]] * nrm
+        n = np.array([-dirn[1], dirn[0]]) / float(np.hypot(*dirn))
+        lines.append(np.array([n[0], n[1], -n @ mid]))
+        if len(lines) == count:
+            break
+    return lines
 
 
 def _trace(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, rng, outward: np.ndarray | None = None,
@@ -271,10 +317,11 @@ CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upp
 
 
 def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.BladeModel, ratio: float, rng,
-                  names: tuple[str, ...], reach: float) -> tuple[np.ndarray, float]:
+                  names: tuple[str, ...], reach: float, faint: tuple[str, ...] = ()) -> tuple[np.ndarray, float]:
     """Of ``quad`` (camera cost ``cost``) and the outlines made by replacing one of its lines
-    ``names`` with a straight edge of the photo within ``reach`` px of it, the one a centred
-    camera fits best: (outline, camera cost)."""
+    ``names`` with a straight edge of the photo within ``reach`` px of it (for the lines
+    ``faint`` also the edges only the summed profiles show), the one a centred camera fits
+    best: (outline, camera cost)."""
     size = (gray.shape[1], gray.shape[0])
     best_cost = cost
     w = float(np.hypot(*(quad[3] - quad[0])))
@@ -284,11 +331,12 @@ def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.
         if name not in names:
             continue
         found, n = _straight_edges(gray, a, b, reach, rng, CAMERA_LINES, skip=sk)
+        cands = [f.abc for f in found if f.inliers >= CAMERA_SUPPORT * n]
+        if name in faint:
+            cands += _faint_edges(gray, a, b, reach, ENDS_FAINT)
         outlines = []
-        for fit in found:
-            if fit.inliers < CAMERA_SUPPORT * n:
-                continue
-            trial = dict(lines, **{name: fit.abc})
+        for abc in cands:
+            trial = dict(lines, **{name: abc})
             pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
             if any(p is None for p in pts):
                 continue
@@ -326,7 +374,7 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     if cost <= ENDS_COST:
         return quad
     ln = float(np.hypot(*(quad[1] - quad[0])))
-    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln)
+    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln, faint=("tip",))
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 
