@@ -270,3 +270,42 @@ def test_a_tip_whose_groove_runs_out_is_placed_on_the_face_beside_the_groove():
         assert abs(a * x1 + b * y + c) < 0.5
     # a tip traced on the face already stays
     assert ac._tip_face(img, silhouette, fit, 0.8 * wall, 1.2 * wall + 2, np.random.default_rng(0)) is fit
+
+
+def _faint_tip_blade(blank):
+    """A frontal blade of the blank's aspect whose face is of the table's shade except past a
+    groove's end 3 % of the length before the tip (a dark band across the blade): the face's
+    tip edge rises 3 grey levels over noise of 3. Returns (gray image, true O, P, R, Q, the
+    outline with the tip on the band's outer edge)."""
+    length = 990.0
+    width = length * blank.width / blank.length
+    cx, cy = 799.5, 599.5
+    tip = cx + length / 2
+    quad = np.array([[cx - length / 2, cy + width / 2], [tip, cy + width / 2],
+                     [tip, cy - width / 2], [cx - length / 2, cy - width / 2]])
+    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
+    img = np.full((1200, 1600), 130.0, np.float32)
+    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
+    img[on] = 133.0
+    img[on & (xs <= tip - 0.03 * length)] = 60.0
+    wrong = quad.copy()
+    wrong[1:3, 0] = tip - 0.03 * length
+    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 3.0, img.shape).astype(np.float32)
+    return img, quad, wrong
+
+
+def test_a_tip_of_the_tables_shade_is_found_by_summing_its_profiles():
+    """No single profile sees the faint tip (the per-profile search finds only the groove's end);
+    the sum over the tip's profiles does, and the camera then takes it."""
+    blank = seeded_blanks()["TRK-A"]
+    img, truth, wrong = _faint_tip_blade(blank)
+    m = bladefind.BladeModel(blank)
+    a, b, _ = ac._segments(wrong, m)["tip"]
+    reach = ac.ENDS_REACH * float(np.hypot(*(wrong[1] - wrong[0])))
+    x_tip = truth[1, 0]
+    found, _ = ac._straight_edges(img, a, b, reach, np.random.default_rng(2), ac.CAMERA_LINES)
+    assert all(abs(-(f.abc[1] * 599.5 + f.abc[2]) / f.abc[0] - x_tip) > 3 for f in found)
+    faint = ac._faint_edges(img, a, b, reach, ac.ENDS_FAINT)
+    assert min(abs(-(abc[1] * 599.5 + abc[2]) / abc[0] - x_tip) for abc in faint) < 0.5
+    fixed = ac._camera_ends(img, wrong, m, blank.length / blank.width, np.random.default_rng(2))
+    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
