@@ -52,7 +52,14 @@ from services.worker.bitting.snap import flank_slope
 from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
-from services.worker.vision.edges import find_edges, fit_line, gradient_profiles, homography, intersect, to_gray
+from services.worker.vision.edges import (
+    find_edges,
+    fit_line,
+    gradient_profiles,
+    homography,
+    intersect,
+    to_gray,
+)
 from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec, Cut
 

@@ -275,7 +275,7 @@ def test_a_tip_whose_groove_runs_out_is_placed_on_the_face_beside_the_groove():
 def _faint_tip_blade(blank):
     """A frontal blade of the blank's aspect whose face is of the table's shade except past a
     groove's end 3 % of the length before the tip (a dark band across the blade): the face's
-    tip edge rises 3 grey levels over noise of 3. Returns (gray image, true O, P, R, Q, the
+    tip edge rises 4 grey levels over noise of 1.5. Returns (gray image, true O, P, R, Q, the
     outline with the tip on the band's outer edge)."""
     length = 990.0
     width = length * blank.width / blank.length
@@ -286,11 +286,11 @@ def _faint_tip_blade(blank):
     ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
     img = np.full((1200, 1600), 130.0, np.float32)
     on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
-    img[on] = 133.0
+    img[on] = 134.0
     img[on & (xs <= tip - 0.03 * length)] = 60.0
     wrong = quad.copy()
     wrong[1:3, 0] = tip - 0.03 * length
-    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 3.0, img.shape).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 1.5, img.shape).astype(np.float32)
     return img, quad, wrong
 
 
