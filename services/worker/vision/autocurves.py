@@ -188,6 +188,15 @@ WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 BRIDGE_SNR, BRIDGE_WIN_MM = 4.0, 0.2
 BRIDGE_ANCHOR_MM = 1.0
 BRIDGE_MAX_MM, END_BRIDGE_MAX_MM = 4.0, 1.0
+# At a track's division the groove goes through: the floor ends in a wall across the groove, whose
+# corner (shifted by the parallax) crosses the curve, and beyond it the table shows through. The path
+# there can follow that corner instead of the groove's edge, which the cutter runs through smoothly.
+# Where the traced path within DIVISION_ZONE_MM of the division departs by over DIVISION_APART_PX from
+# the cubic fitted to it over DIVISION_ANCHOR_MM either side, its place there rests on nothing the
+# model can check: below the review threshold (own validation set + development seeds, 32 curves of
+# the divided blank: the curves within the bounds departed by 1.2 px at most, the unflagged curve
+# outside them by 6.5 px there, 0.3 mm of the path 4 px inwards along the floor's end)
+DIVISION_ZONE_MM, DIVISION_ANCHOR_MM, DIVISION_APART_PX, DIVISION_FACTOR = 0.4, 1.0, 2.5, 0.5
 
 
 def curve_band(blank: BlankSpec, name: str) -> tuple[float, float]:
@@ -356,6 +365,19 @@ def bridge_gaps(x: np.ndarray, y: np.ndarray, support: np.ndarray) -> tuple[np.n
     return x[~drop], y[~drop], round(float(done), 3)
 
 
+def division_departure(x: np.ndarray, y: np.ndarray, at: float) -> float:
+    """How far (mm) a path y(x) departs, within ``DIVISION_ZONE_MM`` of x = ``at``, from the smooth
+    cutter path across it: the cubic fitted to the path over ``DIVISION_ANCHOR_MM`` either side of
+    that zone (0 where too little path lies either side to fit it)."""
+    d = np.abs(x - at)
+    zone = d <= DIVISION_ZONE_MM
+    side = (d > DIVISION_ZONE_MM) & (d <= DIVISION_ZONE_MM + DIVISION_ANCHOR_MM)
+    if not zone.any() or (side & (x < at)).sum() < 4 or (side & (x > at)).sum() < 4:
+        return 0.0
+    p = np.polyfit(x[side] - at, y[side], 3)
+    return float(np.max(np.abs(y[zone] - np.polyval(p, x[zone] - at))))
+
+
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
                     smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
@@ -431,6 +453,8 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
                                 for yc0, t in zip(np.split(yc, np.cumsum([len(t.y) for t in parts])[:-1]), parts,
                                                   strict=True)]) * ppm > PASSES_APART_PX
         apart_mm = _longest_run(_close(apart, INNER_GAP_COLS)) * step_mm
+        # the traced path's departure from the smooth cutter path at a track's division
+        division_px = division_departure(x, yc, split) * ppm if split is not None else 0.0
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, sup_k = x[keep], sup[keep]
         bridged = 0.0
@@ -455,11 +479,12 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
                      * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
                      * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0)
-                     * (PASSES_APART_FACTOR if apart_mm >= PASSES_APART_MM else 1.0))
+                     * (PASSES_APART_FACTOR if apart_mm >= PASSES_APART_MM else 1.0)
+                     * (DIVISION_FACTOR if division_px > DIVISION_APART_PX else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3),
-            "passes_apart_mm": round(apart_mm, 3), "bridged_mm": bridged, "polarity": [int(t.polarity) for t in parts],
+            "passes_apart_mm": round(apart_mm, 3), "division_px": round(division_px, 2), "bridged_mm": bridged, "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:

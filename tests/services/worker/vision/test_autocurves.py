@@ -16,6 +16,7 @@ from services.worker.vision.autocurves import (
     BRIDGE_WIN_MM,
     _extend_to_ends,
     bridge_gaps,
+    division_departure,
     curve_band,
     trace_curves,
     wall_depth,
@@ -187,10 +188,11 @@ def test_a_tilted_double_edge_is_found_on_its_face_not_on_its_walls_far_edge():
     assert dev < 0.1, dev
 
 
-def _fabricated_traces(monkeypatch, first_shift_px, bend_px: float = 0.0, blank: str = "DBL-A"):
+def _fabricated_traces(monkeypatch, first_shift_px, bend_px: float = 0.0, blank: str = "DBL-A", shape_px=None):
     """trace_curves on a flat photo with _trace_all replaced: every curve a straight path of full
     support and margin, the first pass ``first_shift_px`` (C,) -> px away from it, the last
-    1 mm before the tip's end zone bent by ``bend_px`` (a parabola)."""
+    1 mm before the tip's end zone bent by ``bend_px`` (a parabola), plus ``shape_px`` (C,) -> px
+    (towards +y) if given."""
     from services.worker.vision import autocurves
     from services.worker.vision.trace import Trace
 
@@ -204,6 +206,8 @@ def _fabricated_traces(monkeypatch, first_shift_px, bend_px: float = 0.0, blank:
         for n in blank.cut.curves:
             y = np.full(len(x), 0.7 * blank.width if n == "upper" else 0.3 * blank.width)
             y = y + bend_px / ppm * np.clip((x - (x[-1] - 1.0)) / 1.0, 0, None) ** 2
+            if shape_px is not None:
+                y = y + shape_px(x) / ppm
             t = Trace(x, y, np.full(len(x), 10.0), np.full(len(x), 20.0), 1.0, 10.0 * len(x),
                       inner=np.zeros(len(x), bool))
             t.first_pass = y + first_shift_px(x) / ppm
@@ -231,6 +235,26 @@ def test_ends_the_photo_cannot_pin_to_3_5_px_score_below_the_review_threshold(mo
     assert all(meta["end_spread_px"] < 2.0 and meta["confidence"] >= LOW for _, meta in gentle.values())
     bent = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=9.0, blank="TRK-A")  # ~3.8 px
     assert all(3.4 < meta["end_spread_px"] < 4.2 and meta["confidence"] < LOW for _, meta in bent.values())
+
+
+def test_a_path_following_the_floors_end_at_a_division_scores_below_the_review_threshold(monkeypatch):
+    x = np.arange(20.0, 32.0, 0.025)
+    # a cutter path across it (radius of curvature down to 2.8 mm): the fit is within 0.5 px at 45 px/mm
+    assert division_departure(x, _wave(x), 26.0) < 0.01
+    bump = np.where(np.abs(x - 26.15) <= 0.15, 0.2, 0.0)
+    assert abs(division_departure(x, _wave(x) + bump, 26.0) - 0.2) < 0.02
+    assert division_departure(x, _wave(x) + bump, 20.2) == 0.0  # no path on one side to fit
+
+    def notch(at):  # 4 px towards +y over 0.3 mm (the lower curve: into its face; the upper: outwards)
+        return lambda x: np.where(np.abs(x - at) <= 0.15, 4.0, 0.0)
+
+    smooth = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), blank="TRK-B",
+                                shape_px=lambda x: 3.0 * np.sin(x / 1.5))
+    assert all(meta["division_px"] < 0.5 and meta["confidence"] >= LOW for _, meta in smooth.values())
+    at_division = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), blank="TRK-B", shape_px=notch(26.15))
+    assert all(3.5 < meta["division_px"] < 4.5 and meta["confidence"] < LOW for _, meta in at_division.values())
+    elsewhere = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), blank="TRK-B", shape_px=notch(15.0))
+    assert all(meta["division_px"] == 0.0 for _, meta in elsewhere.values())
 
 
 def _narrow_wall_photo(blank, ppm: float, wall_px: float, seed: int = 3):
