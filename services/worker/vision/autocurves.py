@@ -164,6 +164,11 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
+# ... but a track's is traced from END_MM at any resolution: its groove still bends in its last half
+# mm, which the carried-on parabola misses by more than the tip's crossing edges spoil (2 MP development
+# + own validation photos, with END_PX: tracks within the bounds 10 of 24, with END_MM 15, and the one
+# unflagged miss, at a tip, within them; 5 and 6 px gave 13; a double edge traced from END_PX / ppm =
+# 0.28 mm lost a flag, and keeps it)
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
 INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
@@ -188,6 +193,15 @@ WEB_MM = 0.2  # a double edge's two cuts stay this far from the blade's middle
 BRIDGE_SNR, BRIDGE_WIN_MM = 4.0, 0.2
 BRIDGE_ANCHOR_MM = 1.0
 BRIDGE_MAX_MM, END_BRIDGE_MAX_MM = 4.0, 1.0
+# At a track's division the groove goes through: the floor ends in a wall across the groove, whose
+# corner (shifted by the parallax) crosses the curve, and beyond it the table shows through. The path
+# there can follow that corner instead of the groove's edge, which the cutter runs through smoothly.
+# Where the traced path within DIVISION_ZONE_MM of the division departs by over DIVISION_APART_PX from
+# the cubic fitted to it over DIVISION_ANCHOR_MM either side, its place there rests on nothing the
+# model can check: below the review threshold (own validation set + development seeds, 32 curves of
+# the divided blank: the curves within the bounds departed by 1.2 px at most, the unflagged curve
+# outside them by 6.5 px there, 0.3 mm of the path 4 px inwards along the floor's end)
+DIVISION_ZONE_MM, DIVISION_ANCHOR_MM, DIVISION_APART_PX, DIVISION_FACTOR = 0.4, 1.0, 2.5, 0.5
 
 
 def curve_band(blank: BlankSpec, name: str) -> tuple[float, float]:
@@ -356,6 +370,19 @@ def bridge_gaps(x: np.ndarray, y: np.ndarray, support: np.ndarray) -> tuple[np.n
     return x[~drop], y[~drop], round(float(done), 3)
 
 
+def division_departure(x: np.ndarray, y: np.ndarray, at: float) -> float:
+    """How far (mm) a path y(x) departs, within ``DIVISION_ZONE_MM`` of x = ``at``, from the smooth
+    cutter path across it: the cubic fitted to the path over ``DIVISION_ANCHOR_MM`` either side of
+    that zone (0 where too little path lies either side to fit it)."""
+    d = np.abs(x - at)
+    zone = d <= DIVISION_ZONE_MM
+    side = (d > DIVISION_ZONE_MM) & (d <= DIVISION_ZONE_MM + DIVISION_ANCHOR_MM)
+    if not zone.any() or (side & (x < at)).sum() < 4 or (side & (x > at)).sum() < 4:
+        return 0.0
+    p = np.polyfit(x[side] - at, y[side], 3)
+    return float(np.max(np.abs(y[zone] - np.polyval(p, x[zone] - at))))
+
+
 def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
                     smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
@@ -407,7 +434,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     """
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
-    end = max(END_MM, END_PX / ppm)
+    end = END_MM if blank.cut is Cut.track else max(END_MM, END_PX / ppm)
     split = None
     if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
         split = blank.division
@@ -431,6 +458,8 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
                                 for yc0, t in zip(np.split(yc, np.cumsum([len(t.y) for t in parts])[:-1]), parts,
                                                   strict=True)]) * ppm > PASSES_APART_PX
         apart_mm = _longest_run(_close(apart, INNER_GAP_COLS)) * step_mm
+        # the traced path's departure from the smooth cutter path at a track's division
+        division_px = division_departure(x, yc, split) * ppm if split is not None else 0.0
         keep = np.concatenate([[True], np.diff(x) > 1e-9])
         x, sup_k = x[keep], sup[keep]
         bridged = 0.0
@@ -455,11 +484,12 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
                      * np.clip(weakest / WEAK_RUN_SNR, 0, 1)
                      * np.clip(END_SPREAD_OK_PX / max(spread * ppm, 1e-9), 0, 1)
                      * (INNER_EDGE_FACTOR if inner_mm >= INNER_EDGE_MM else 1.0)
-                     * (PASSES_APART_FACTOR if apart_mm >= PASSES_APART_MM else 1.0))
+                     * (PASSES_APART_FACTOR if apart_mm >= PASSES_APART_MM else 1.0)
+                     * (DIVISION_FACTOR if division_px > DIVISION_APART_PX else 1.0))
         out[n] = (np.column_stack([x, y]), {
             "method": "trace", "support": round(support, 3), "weakest": round(weakest, 3),
             "margin": round(margin, 3), "end_spread_px": round(spread * ppm, 2), "inner_edge_mm": round(inner_mm, 3),
-            "passes_apart_mm": round(apart_mm, 3), "bridged_mm": bridged, "polarity": [int(t.polarity) for t in parts],
+            "passes_apart_mm": round(apart_mm, 3), "division_px": round(division_px, 2), "bridged_mm": bridged, "polarity": [int(t.polarity) for t in parts],
             "confidence": round(conf, 3),
         })
     if blank.cut is Cut.track:
