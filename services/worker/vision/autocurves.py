@@ -164,11 +164,6 @@ TRACK_MARGIN_MM = 0.35  # a groove keeps at least this much face to the blade's 
 GROOVE_MIN_MM = 0.3  # a groove is at least this wide (no cutter is narrower)
 WEAK_RUN_MM, WEAK_RUN_SNR = 0.4, 6.0  # a stretch this long must average this support to be trusted
 END_MM, END_PX = 0.25, 8.0  # the shoulder's and the tip's edges reach this far into the trace
-# ... but a track's is traced from END_MM at any resolution: its groove still bends in its last half
-# mm, which the carried-on parabola misses by more than the tip's crossing edges spoil (2 MP development
-# + own validation photos, with END_PX: tracks within the bounds 10 of 24, with END_MM 15, and the one
-# unflagged miss, at a tip, within them; 5 and 6 px gave 13; a double edge traced from END_PX / ppm =
-# 0.28 mm lost a flag, and keeps it)
 INNER_GAP_COLS = 2  # raster columns of gap bridged in a run of inner edge
 INNER_EDGE_FACTOR = 0.5  # a curve with a clear edge just inside it over INNER_EDGE_MM: below the review threshold
 INNER_EDGE_MM = 0.25  # ... (a weak face edge against a bright wall is seen in runs of a few tenths of a mm)
@@ -434,7 +429,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     """
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
-    end = END_MM if blank.cut is Cut.track else max(END_MM, END_PX / ppm)
+    end = max(END_MM, END_PX / ppm)
     split = None
     if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
         split = blank.division

@@ -233,9 +233,7 @@ def test_ends_the_photo_cannot_pin_to_3_5_px_score_below_the_review_threshold(mo
     # a track's ends follow the parabola; where it parts from the line by 3.3 px or more, they are unsure
     gentle = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=4.0, blank="TRK-A")
     assert all(meta["end_spread_px"] < 2.0 and meta["confidence"] >= LOW for _, meta in gentle.values())
-    # (a track is traced from END_MM in at any resolution: over its shorter end zone a bend of 15 px
-    # over the last mm parts the parabola from the line by ~3.8 px)
-    bent = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=15.0, blank="TRK-A")
+    bent = _fabricated_traces(monkeypatch, lambda x: np.zeros(len(x)), bend_px=9.0, blank="TRK-A")  # ~3.8 px
     assert all(3.4 < meta["end_spread_px"] < 4.2 and meta["confidence"] < LOW for _, meta in bent.values())
 
 
