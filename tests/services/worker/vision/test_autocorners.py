@@ -123,31 +123,43 @@ def test_a_strip_read_from_its_other_end_or_side_is_the_strip_built_that_way():
         np.testing.assert_allclose(view.to_image(a0, b0), built.to_image(a0, b0), atol=1e-6, err_msg=name)
 
 
+class _Frontal:
+    """A frontal flat blade of the blank's aspect, 990 px long, centred on a 1600x1200 table:
+    its true outline O, P, R, Q (``quad``), the pixel grid and the blade's mask, for the tests'
+    photos to paint on."""
+
+    def __init__(self, blank, table: float, face: float):
+        self.length = 990.0
+        self.width = self.length * blank.width / blank.length
+        self.cx, self.cy = 799.5, 599.5
+        self.x0, self.tip = self.cx - self.length / 2, self.cx + self.length / 2
+        self.top = self.cy - self.width / 2
+        self.quad = np.array([[self.x0, self.cy + self.width / 2], [self.tip, self.cy + self.width / 2],
+                              [self.tip, self.top], [self.x0, self.top]])
+        self.ys, self.xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
+        self.img = np.full((1200, 1600), table, np.float32)
+        self.on = (np.abs(self.xs - self.cx) <= self.length / 2) & (np.abs(self.ys - self.cy) <= self.width / 2)
+        self.img[self.on] = face
+
+    def photo(self, noise: float = 2.0) -> np.ndarray:
+        """The painted scene as a camera sees it: blurred by 1.2 px, with noise."""
+        return cv2.GaussianBlur(self.img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, noise, self.img.shape).astype(np.float32)
+
+
 def _frontal_blade(blank, groove: str):
     """A frontal flat blade of the blank's aspect, centred on a 1600x1200 table, with a darker
     band on its face that makes straight edges inside it: along the blade next to the upper
     edge (``groove="upper"``, a warding groove) or across it just before the tip (``"tip"``,
     a groove's end). Returns (gray image, true O, P, R, Q, the outline with that line on the band)."""
-    length = 990.0
-    width = length * blank.width / blank.length
-    cx, cy = 799.5, 599.5
-    quad = np.array([[cx - length / 2, cy + width / 2], [cx + length / 2, cy + width / 2],
-                     [cx + length / 2, cy - width / 2], [cx - length / 2, cy - width / 2]])
-    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
-    img = np.full((1200, 1600), 60.0, np.float32)
-    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
-    img[on] = 190.0
-    wrong = quad.copy()
+    f = _Frontal(blank, table=60.0, face=190.0)
+    wrong = f.quad.copy()
     if groove == "upper":
-        top = cy - width / 2
-        img[on & (ys >= top + 0.15 * width) & (ys <= top + 0.25 * width)] = 110.0
-        wrong[2:, 1] = top + 0.25 * width  # the upper edge on the band's lower edge
+        f.img[f.on & (f.ys >= f.top + 0.15 * f.width) & (f.ys <= f.top + 0.25 * f.width)] = 110.0
+        wrong[2:, 1] = f.top + 0.25 * f.width  # the upper edge on the band's lower edge
     else:
-        tip = cx + length / 2
-        img[on & (xs >= tip - 0.05 * length) & (xs <= tip - 0.03 * length)] = 110.0
-        wrong[1:3, 0] = tip - 0.03 * length  # the tip on the band's edge next to it
-    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 2.0, img.shape).astype(np.float32)
-    return img, quad, wrong
+        f.img[f.on & (f.xs >= f.tip - 0.05 * f.length) & (f.xs <= f.tip - 0.03 * f.length)] = 110.0
+        wrong[1:3, 0] = f.tip - 0.03 * f.length  # the tip on the band's edge next to it
+    return f.photo(), f.quad, wrong
 
 
 @pytest.mark.parametrize(("groove", "repair"), [("upper", "_camera_complete"), ("tip", "_camera_ends")])
@@ -207,23 +219,12 @@ def _frontal_coded_blade(blank, band: bool):
     """A frontal flat blade (1600x1200) whose upper edge is straight only next to the shoulder
     and the tip (a notch cut between), optionally with a darker band along it just inside (a
     groove's edge parallel to the upper edge). (gray image, true O, P, R, Q)."""
-    length = 990.0
-    width = length * blank.width / blank.length
-    cx, cy = 799.5, 599.5
-    quad = np.array([[cx - length / 2, cy + width / 2], [cx + length / 2, cy + width / 2],
-                     [cx + length / 2, cy - width / 2], [cx - length / 2, cy - width / 2]])
-    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
-    img = np.full((1200, 1600), 60.0, np.float32)
-    top = cy - width / 2
-    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
-    img[on] = 190.0
-    x0 = cx - length / 2
-    cut = (xs > x0 + 0.08 * length) & (xs < x0 + 0.8 * length) & (ys < top + 0.35 * width)
-    img[cut] = 60.0
+    f = _Frontal(blank, table=60.0, face=190.0)
+    cut = (f.xs > f.x0 + 0.08 * f.length) & (f.xs < f.x0 + 0.8 * f.length) & (f.ys < f.top + 0.35 * f.width)
+    f.img[cut] = 60.0
     if band:
-        img[on & ~cut & (ys >= top + 0.1 * width) & (ys <= top + 0.14 * width)] = 120.0
-    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 2.0, img.shape).astype(np.float32)
-    return img, quad
+        f.img[f.on & ~cut & (f.ys >= f.top + 0.1 * f.width) & (f.ys <= f.top + 0.14 * f.width)] = 120.0
+    return f.photo(), f.quad
 
 
 @pytest.mark.parametrize("band", [False, True])
@@ -277,21 +278,11 @@ def _faint_tip_blade(blank):
     groove's end 3 % of the length before the tip (a dark band across the blade): the face's
     tip edge rises 4 grey levels over noise of 1.5. Returns (gray image, true O, P, R, Q, the
     outline with the tip on the band's outer edge)."""
-    length = 990.0
-    width = length * blank.width / blank.length
-    cx, cy = 799.5, 599.5
-    tip = cx + length / 2
-    quad = np.array([[cx - length / 2, cy + width / 2], [tip, cy + width / 2],
-                     [tip, cy - width / 2], [cx - length / 2, cy - width / 2]])
-    ys, xs = np.mgrid[0:1200, 0:1600].astype(np.float32)
-    img = np.full((1200, 1600), 130.0, np.float32)
-    on = (np.abs(xs - cx) <= length / 2) & (np.abs(ys - cy) <= width / 2)
-    img[on] = 134.0
-    img[on & (xs <= tip - 0.03 * length)] = 60.0
-    wrong = quad.copy()
-    wrong[1:3, 0] = tip - 0.03 * length
-    img = cv2.GaussianBlur(img, (0, 0), 1.2) + np.random.default_rng(5).normal(0, 1.5, img.shape).astype(np.float32)
-    return img, quad, wrong
+    f = _Frontal(blank, table=130.0, face=134.0)
+    f.img[f.on & (f.xs <= f.tip - 0.03 * f.length)] = 60.0
+    wrong = f.quad.copy()
+    wrong[1:3, 0] = f.tip - 0.03 * f.length
+    return f.photo(noise=1.5), f.quad, wrong
 
 
 def test_a_tip_of_the_tables_shade_is_found_by_summing_its_profiles():

@@ -16,8 +16,8 @@ from services.worker.vision.autocurves import (
     BRIDGE_WIN_MM,
     _extend_to_ends,
     bridge_gaps,
-    division_departure,
     curve_band,
+    division_departure,
     trace_curves,
     wall_depth,
 )
