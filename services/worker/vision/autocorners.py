@@ -385,7 +385,7 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 
-def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) -> tuple[np.ndarray, float] | None:
+def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndarray, float] | None:
     """A coded upper edge turned about its shoulder stretch onto its uncut stretch at the tip.
 
     Next to the shoulder a coded edge is straight for a few mm only, so the upper line fitted
@@ -396,7 +396,7 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) ->
     through the pivot, and a deeper last cut's flank is no straight line. (outline with R and Q
     on that line, the new R's standard error px) or None where the tip stretch does not agree.
     """
-    tip = getattr(m, "upper_tip", None)
+    tip = m.upper_tip
     if tip is None:
         return None
     O, P, R, Q = quad
@@ -457,7 +457,7 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel) ->
     return out, sigma
 
 
-def _turn_upper(gray: np.ndarray, face: dict, sigma: dict, m: bladefind.BladeModel, f_fine: float) -> tuple[dict, dict]:
+def _turn_upper(gray: np.ndarray, face: dict, sigma: dict, m: _Blade, f_fine: float) -> tuple[dict, dict]:
     """``face`` (px of ``gray``) with R and Q on the turned upper edge where ``_upper_pivot``
     finds it; R's sigma (full-photo px, ``f_fine`` reduced/full) grows by the turn's error."""
     turned = _upper_pivot(gray, rf.corners_array(face), m)

@@ -244,7 +244,7 @@ def test_a_coded_upper_edge_turns_about_its_shoulder_stretch_onto_its_tip_stretc
     quad, sigma = turned
     assert np.max(np.hypot(*(quad - truth).T)) < 0.5
     assert 0.0 < sigma < 1.0
-    assert ac._upper_pivot(img, truth, bladefind.BladeModel(blank)) is None  # no tip stretch known
+    assert ac._upper_pivot(img, truth, ac._Blade(seeded_blanks()["TRK-A"])) is None  # no coded upper edge: no tip stretch
 
 
 def test_a_tip_whose_groove_runs_out_is_placed_on_the_face_beside_the_groove():
