@@ -58,6 +58,7 @@ from services.worker.vision.edges import (
     gradient_profiles,
     homography,
     intersect,
+    read_profiles,
     to_gray,
 )
 from services.worker.vision.walls import wall_offsets
@@ -181,11 +182,7 @@ def _faint_edges(gray: np.ndarray, p: np.ndarray, q: np.ndarray, search: float, 
     off = np.arange(-reach, reach + 1e-9, 1.0)  # the line's offset at the segment's middle
     turn = np.arange(-1, 1 + 1e-9, 0.25) * np.tan(np.radians(MAX_TURN_DEG)) * ln  # offset change p → q
     o = off[:, None, None] + turn[None, :, None] * (s - 0.5)[None, None, :]
-    f = np.clip((o - t[0]) / 0.5, 0, len(t) - 1.001)
-    i0 = f.astype(int)
-    w = f - i0
-    rows = np.arange(len(base))[None, None, :]
-    score = ((1 - w) * a[rows, i0] + w * a[rows, i0 + 1]).mean(axis=2)
+    score = read_profiles(a, t, 0.5, o, np.arange(len(base))[None, None, :]).mean(axis=2)
     k_turn = np.argmax(score, axis=1)
     best = score[np.arange(len(off)), k_turn]
     z = (best - bg) / noise * np.sqrt(len(base))  # profiles 2 px apart: about independent

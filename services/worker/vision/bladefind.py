@@ -85,13 +85,14 @@ def _edge_map(gray: np.ndarray) -> np.ndarray:
     return cv2.Canny(u8, hi / 2.5, hi, L2gradient=True)
 
 
-def candidate_lines(gray: np.ndarray, max_lines: int = MAX_LINES) -> list[tuple[np.ndarray, np.ndarray]]:
+def candidate_lines(gray: np.ndarray, max_lines: int = MAX_LINES, edges: np.ndarray | None = None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The strongest straight lines (a point on each, unit direction), strongest first.
 
     Standard Hough accumulates collinear runs, so a blade edge interrupted by cuts (a
     double-edge key is straight only near its shoulder and its tip) still votes as one line.
     """
-    edges = _edge_map(gray)
+    edges = _edge_map(gray) if edges is None else edges
     side = max(gray.shape)
     lines = cv2.HoughLines(edges, 1, np.pi / 360, threshold=max(20, int(0.04 * side)))
     if lines is None:
@@ -481,7 +482,14 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
     return _hypothesis(st, sc, a0, a1, wb, parts)
 
 
-def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list) -> list[tuple[np.ndarray, np.ndarray]]:
+def _same_line(p: np.ndarray, u: np.ndarray, q: np.ndarray, v: np.ndarray, deg: float, px: float) -> bool:
+    """Whether the line through p along u is the line through q along v, within ``deg`` of
+    turn and ``px`` across v (lines as a point and a unit direction)."""
+    return abs(float(u @ v)) > np.cos(np.radians(deg)) and abs(float((p - q) @ np.array([-v[1], v[0]]))) < px
+
+
+def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list, edges: np.ndarray | None = None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Candidate long edges of a blade cut on both edges, which has no long straight edge.
 
     Only the lands between its cuts lie on the blade's edge line: too little of it for the
@@ -489,20 +497,19 @@ def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list) -> list[tu
     slightly blurred, the cuts average out and each cut edge is one straight edge (at the
     cuts' mean depth). Each such line new to ``known`` is fitted again in the search's photo
     to the edges within a band around it: the longest collinear run there is the lands' line
-    (the cuts' roots lie at several depths).
+    (the cuts' roots lie at several depths). ``edges``: ``_edge_map(gray)``, if already made.
     """
     half, _ = reduce(small, max(small.shape[:2]) // 2)
     g2 = cv2.GaussianBlur(cv2.cvtColor(half, cv2.COLOR_BGR2GRAY), (0, 0), 1.0)
     side = max(gray.shape)
     reach = max(COARSE_SNAP * side, 1.0)
-    edges = _edge_map(gray)
+    edges = _edge_map(gray) if edges is None else edges
     ys, xs = np.nonzero(edges)
     out = []
     for p0, u in candidate_lines(g2, COARSE_LINES + len(known)):
         p0 = (p0 + 0.5) * 2.0 - 0.5  # half-size px to search px (pixel centres)
         n = np.array([-u[1], u[0]])
-        if any(abs(float(u @ v)) > np.cos(np.radians(2.5)) and abs(float((p0 - q) @ np.array([-v[1], v[0]]))) < 5
-               for q, v in known + out):
+        if any(_same_line(p0, u, q, v, 2.5, 5.0) for q, v in known + out):
             continue
         band = np.abs((xs - p0[0]) * n[0] + (ys - p0[1]) * n[1]) <= reach
         sub = np.zeros_like(edges)
@@ -519,8 +526,7 @@ def _cut_edge_lines(small: np.ndarray, gray: np.ndarray, known: list) -> list[tu
                 else:
                     p0, u = rho * m, np.array([-m[1], m[0]])
                 break
-        if any(abs(float(u @ v)) > np.cos(np.radians(1.0)) and abs(float((p0 - q) @ np.array([-v[1], v[0]]))) < 2
-               for q, v in out):
+        if any(_same_line(p0, u, q, v, 1.0, 2.0) for q, v in out):
             continue  # two coarse lines fitted to the same lands
         out.append((p0, u))
         if len(out) >= COARSE_LINES:
@@ -536,9 +542,10 @@ def search(small: np.ndarray, blank: BlankSpec, top: int = 8) -> list[BladeHypot
     lmin, lmax = BLADE_SPAN[0] * side, BLADE_SPAN[1] * side
     wmax = lmax / (m.ratio * RATIO_BAND[0])
     B = int(min(wmax * (1 + m.over) + 4, side))
-    lines = candidate_lines(gray)
+    edges = _edge_map(gray)  # one Canny serves the Hough lines and the cut edges' refit
+    lines = candidate_lines(gray, edges=edges)
     if not m.lower_straight:
-        lines += _cut_edge_lines(small, gray, lines)
+        lines += _cut_edge_lines(small, gray, lines, edges)
     found = []
     for p0, u in lines:
         st = _Strip(small, gray, p0, u, np.array([-u[1], u[0]]), B, cap)

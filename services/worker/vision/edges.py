@@ -121,6 +121,17 @@ def gradient_profiles(
     return t, prof, g, noise
 
 
+def read_profiles(a: np.ndarray, t: np.ndarray, step: float, offsets: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Profiles ``a`` (n, m; sampled at ``t``, ``step`` apart) read at ``offsets`` by linear
+    interpolation, clamped to the profiles' ends; ``rows`` (broadcast with ``offsets``) says
+    which profile each offset is on. A line's offsets on every profile, read and averaged, is
+    how the faint-line searches sum a line no single profile shows."""
+    f = np.clip((offsets - t[0]) / step, 0, len(t) - 1.001)
+    i0 = f.astype(int)
+    w = f - i0
+    return (1 - w) * a[rows, i0] + w * a[rows, i0 + 1]
+
+
 def find_edges(
     gray: np.ndarray,
     H: np.ndarray,

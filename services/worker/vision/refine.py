@@ -33,6 +33,7 @@ from services.worker.vision.edges import (
     gradient_profiles,
     homography,
     intersect,
+    read_profiles,
     to_gray,
 )
 from services.worker.vision.walls import wall_offsets
@@ -230,10 +231,7 @@ def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | Non
 
     def score(A, B):
         o = (A[None, :] * (1 - u)[:, None] + B[None, :] * u[:, None]) / ppm
-        f = np.clip((o - t[0]) / step, 0, len(t) - 1.001)
-        i0 = f.astype(int)
-        w = f - i0
-        return ((1 - w) * a[rows, i0] + w * a[rows, i0 + 1]).mean(axis=0)
+        return read_profiles(a, t, step, o, rows).mean(axis=0)
 
     best = (0.0, 0.0)
     for grid in (np.arange(-reach, reach + 1e-9, 0.5), np.arange(-0.5, 0.5 + 1e-9, 0.1)):
