@@ -42,6 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--time-scale", type=float, default=30.0,
         help="simulated printer speed-up (the example prints in about a minute at 30)",
     )
+    p.add_argument("--sim-baud", type=int, default=115200, metavar="B",
+                   help="the simulated printer's serial line rate (default 115200, the D300's)")
     p.add_argument("--timeout", type=float, default=600.0, help="give up on the job after this many s")
     p.add_argument("--exit-when-done", action="store_true", help="stop the server once the print ends")
     p.set_defaults(func=cmd_demo)
@@ -145,6 +147,8 @@ def progress_line(job: dict, printer: dict | None, elapsed_s: float) -> str:
 def cmd_demo(args: argparse.Namespace) -> int:
     import httpx
 
+    if args.time_scale <= 0 or args.sim_baud <= 0:
+        raise UserError(f"--time-scale {args.time_scale:g} and --sim-baud {args.sim_baud} must be positive")
     settings = get_settings()
     settings.ensure_dirs()
     for f in (args.photo, args.annotations):
@@ -166,7 +170,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     tokens_file.unlink(missing_ok=True)
     server = Server(
         ["--host", args.host, "--port", str(args.port), "--sim-printers", "1",
-         "--sim-time-scale", f"{args.time_scale:g}", "--tokens-file", str(tokens_file)],
+         "--sim-time-scale", f"{args.time_scale:g}", "--sim-baud", str(args.sim_baud),
+         "--tokens-file", str(tokens_file)],
         env, settings.data_dir / "logs" / "serve.log",
     )
     say(f"starting keyprint serve (log: {server.log_path})")

@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="simulated printers, each with its own daemon (default 1; 0 for none)")
     serve.add_argument("--sim-time-scale", type=float, default=10.0, metavar="X",
                        help="simulated motion runs X times faster than real time")
+    serve.add_argument("--sim-baud", type=int, default=115200, metavar="B",
+                       help="the simulated printers' serial line rate, emulated both ways (default 115200, the D300's)")
     serve.add_argument("--workers", type=int, default=1, help="Celery worker processes (default 1)")
     serve.add_argument("--tokens-file", type=Path,
                        help="write the operator/submitter/printer tokens here as JSON (default DATA/serve-tokens.json)")
@@ -266,6 +268,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise UserError("--sim-printers must be >= 0 and --workers >= 1")
     if args.sim_time_scale <= 0:
         raise UserError("--sim-time-scale must be positive")
+    if args.sim_baud <= 0:
+        raise UserError(f"--sim-baud {args.sim_baud}: must be positive")
     if not port_free(args.host, args.port):
         raise UserError(f"{args.host}:{args.port} is already in use (pick another --port)")
     logging.basicConfig(level=logging.INFO, format="[api] %(levelname)s %(name)s: %(message)s")
@@ -302,12 +306,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
         for i in range(args.sim_printers):
             name = f"sim-{i + 1}"
             sim = Child(f"{name}-sim", [PY, "-m", "services.cli", "simulate-printer",
-                                        "--time-scale", f"{args.sim_time_scale:g}"], env, first_line=True)
+                                        "--time-scale", f"{args.sim_time_scale:g}", "--baud", str(args.sim_baud)],
+                        env, first_line=True)
             children.append(sim)
             pty = sim.first_line(timeout=30).split()[-1]
             denv = dict(env, KEYPRINT_PRINTER_TOKEN=tokens["printer"])
             children.append(Child(name, [PY, "-m", "services.cli", "printer-daemon", "--api", url,
-                                         "--printer", name, "--port", pty], denv))
+                                         "--printer", name, "--port", pty, "--baud", str(args.sim_baud)], denv))
         print(f"Keyprint is running at {url}  (dashboard {url}/, API docs {url}/docs)", flush=True)
         print(f"operator token:  {tokens['operator']}", flush=True)
         print(f"submitter token: {tokens['submitter']}", flush=True)

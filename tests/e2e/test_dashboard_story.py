@@ -32,6 +32,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 BLANK = "TRK-A"
 SIM_TIME_SCALE = "60"  # simulated motion 60× real time: a key prints in seconds, slowly enough to watch
+SIM_BAUD = "250000"  # at 115200 the wire, not the motion, would set the print's length
 MIN_GAP_PX = 14  # screen px between clicks, more than the annotator's hit radius (9 px)
 VIEWPORT = {"width": 1440, "height": 900}
 
@@ -46,7 +47,7 @@ def server(tmp_path):
     port = free_port()
     tokens_file = tmp_path / "tokens.json"
     proc = children.start("serve", ["serve", "--host", "127.0.0.1", "--port", str(port), "--sim-printers", "1",
-                                    "--sim-time-scale", SIM_TIME_SCALE, "--tokens-file", str(tokens_file)])
+                                    "--sim-time-scale", SIM_TIME_SCALE, "--sim-baud", SIM_BAUD, "--tokens-file", str(tokens_file)])
     url = f"http://127.0.0.1:{port}"
     probe = Api(url, None)
     try:

@@ -1,4 +1,8 @@
-"""``keyprint demo`` (what ``make run`` does), run as a user would, with a fast simulated printer."""
+"""``keyprint demo`` (what ``make run`` does), run as a user would, with a fast simulated printer.
+
+The fast printer runs its motion 400x real time on a 250000-baud line: at the D300's 115200 the
+example's 10,000 lines take half a minute on the wire alone.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ def test_the_demo_prints_the_example_key_and_says_where_everything_is(cli_env, t
     port = free_port()
     r = subprocess.run(
         [sys.executable, "-m", "services.cli", "demo", "--port", str(port), "--time-scale", "400",
-         "--exit-when-done", "--timeout", "240"],
+         "--sim-baud", "250000", "--exit-when-done", "--timeout", "240"],
         capture_output=True, text=True, env=cli_env, cwd=REPO, timeout=300,
     )
     out = r.stdout
@@ -60,3 +64,11 @@ def test_the_demo_names_a_missing_example(cli_env, tmp_path):
                         "--photo", str(tmp_path / "none.jpg")],
                        capture_output=True, text=True, env=cli_env, cwd=REPO, timeout=60)
     assert r.returncode == 2 and f"{tmp_path / 'none.jpg'} is missing" in r.stderr
+
+
+@pytest.mark.parametrize("args", [("--time-scale", "0"), ("--sim-baud", "-1")])
+def test_the_demo_refuses_a_printer_that_cannot_run(cli_env, args):
+    r = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--port", str(free_port()), *args],
+                       capture_output=True, text=True, env=cli_env, cwd=REPO, timeout=60)
+    assert r.returncode == 2 and "must be positive" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

@@ -48,6 +48,13 @@ def test_token_mistakes_are_one_line_exit_2(cli_env, args, words):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("args", [("--sim-baud", "0"), ("--sim-time-scale", "-2")])
+def test_serve_refuses_a_simulated_printer_that_cannot_run(cli_env, args):
+    r = keyprint(cli_env, "serve", "--port", "0", *args)
+    assert r.returncode == 2 and "must be positive" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -64,7 +71,8 @@ def test_serve_runs_api_worker_and_a_simulated_printer_and_stops_them_all(cli_en
     port = free_port()
     log = open(tmp_path / "serve.log", "w+")  # noqa: SIM115
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "serve", "--port", str(port), "--sim-printers", "1"],
+        [sys.executable, "-m", "services.cli", "serve", "--port", str(port), "--sim-printers", "1",
+         "--sim-baud", "250000"],
         env=cli_env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
     )
     try:
@@ -86,6 +94,10 @@ def test_serve_runs_api_worker_and_a_simulated_printer_and_stops_them_all(cli_en
         assert printers[0]["name"] == "sim-1" and printers[0]["state"] == "operational"
         kids = children_of(proc.pid)
         assert len(kids) == 3  # worker, simulator, daemon
+        cmdlines = [open(f"/proc/{k}/cmdline").read().split("\0") for k in kids]
+        link = [c for c in cmdlines if "simulate-printer" in c or "printer-daemon" in c]
+        assert len(link) == 2 and all(c[c.index("--baud") + 1] == "250000" for c in link), \
+            "the simulator and its daemon share the line rate asked for"
         # a worker that dies is started again: without one every job would wait in submitted
         (dead,) = [k for k in kids if " worker " in open(f"/proc/{k}/cmdline").read().replace("\0", " ")]
         os.killpg(dead, signal.SIGKILL)
