@@ -20,7 +20,15 @@ from services.worker.bitting.snap import snap_to_code as snap_curve
 from services.worker.reconstruct.pipeline import ReconstructOptions, plan
 from services.worker.vision import confidence as conf
 from services.worker.vision.edges import apply_h, homography, to_gray
-from services.worker.vision.refine import CORNER_NAMES, refine_corners, refine_curve
+from services.worker.vision.refine import (
+    CORNER_NAMES,
+    blade_frame,
+    corners_array,
+    px_per_mm,
+    refine_corners,
+    refine_curve,
+)
+from services.worker.vision.trace import MAX_TRACE_PPM
 from shared.errors import UserError
 from shared.files import atomic_write_text
 from shared.schemas.annotations import Annotations
@@ -60,7 +68,6 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
     ``_prefer_code``; a traced one, for ``_trace_disagreement``).
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
-    from services.worker.vision.refine import blade_frame, corners_array
 
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info, coarse = {}, {}, {}
@@ -93,7 +100,6 @@ def _prefer_code(snapped_px: np.ndarray, model_mm: np.ndarray, blank: BlankSpec,
     the code search got wrong) the photo wins there. Returns the points (px) and the length
     (mm) over which the photo overrode the code.
     """
-    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
 
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
@@ -131,8 +137,6 @@ def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: Bl
     through the rectified blade, then each point's own edge search along the normal): where
     they part by ``TRACE_AGREE_PX`` at least one of them is off by over half of it, more than
     either promises, and nothing in the photo says which."""
-    from services.worker.vision.refine import blade_frame, corners_array, px_per_mm
-
     H = homography(blade_frame(blank), corners_array(corners))
     mm = apply_h(np.linalg.inv(H), np.asarray(snapped_px, float))
     mm = mm[np.argsort(mm[:, 0], kind="stable")]
@@ -146,8 +150,19 @@ def _trace_disagreement(snapped_px: np.ndarray, traced_mm: np.ndarray, blank: Bl
 
 # a traced curve and its snap farther apart than this: one of them is off by over 1.75 px, most of the
 # ~2.2 px a curve may be off (own validation set + development seeds: curves outside the bounds parted
-# by 3.8-4.2 px unflagged; unflagged curves within them by 3.1 px at most)
+# by 3.8-4.2 px unflagged; unflagged curves within them by 3.1 px at most). That is for a trace on the
+# halved photo (a sharp one, trace.MAX_TRACE_PPM); a trace at the photo's own resolution is twice as
+# fine in photo px, and there good curves part from their snap by 1.9 px at most and a miss whose
+# trace and snap sit together on a wall merged with the face edge by 2.4 (development + validation,
+# 64 track and double-edge photos: no curve within the bounds newly flagged)
 TRACE_AGREE_PX = 3.5
+TRACE_AGREE_NATIVE_PX = 2.0
+
+
+def _trace_agree_px(blank: BlankSpec, corners: dict) -> float:
+    """How far a traced curve and its snap may part: closer where the trace was not halved."""
+    ppm = px_per_mm(homography(blade_frame(blank), corners_array(corners)), blank)
+    return TRACE_AGREE_PX if ppm > MAX_TRACE_PPM else TRACE_AGREE_NATIVE_PX
 
 
 def _on_blade(edge_mm: np.ndarray, blank: BlankSpec) -> np.ndarray:
@@ -167,7 +182,6 @@ def _keep_inside_blade(points_px: np.ndarray, blank: BlankSpec, corners: dict) -
     worst was moved back: beyond the pipeline's own tolerance a person should look.
     """
     from services.worker.reconstruct.curves import OUTSIDE_TOLERANCE_MM
-    from services.worker.vision.refine import blade_frame, corners_array
 
     H = homography(blade_frame(blank), corners_array(corners))
     mm = apply_h(np.linalg.inv(H), points_px)
@@ -186,7 +200,6 @@ def _keep_inside_blade(points_px: np.ndarray, blank: BlankSpec, corners: dict) -
 def _keep_track_order(curves: dict, blank: BlankSpec, corners: dict) -> dict:
     """A track's found curves with the lower never above the upper (snapping each curve on its
     own can cross them by a pixel where the groove is narrow): both on the union of their x."""
-    from services.worker.vision.refine import blade_frame, corners_array
 
     H = homography(blade_frame(blank), corners_array(corners))
     Hi = np.linalg.inv(H)
@@ -310,7 +323,7 @@ def improve_annotations(
             if a["method"] == "trace":
                 d = _trace_disagreement(np.asarray(new_curves[name]), model, blank, cr.corners)
                 a["snap_vs_trace_px"] = d
-                if d > TRACE_AGREE_PX:  # two measurements of the edge disagree: a person should look
+                if d > _trace_agree_px(blank, cr.corners):  # two measurements of the edge disagree: a person should look
                     a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
                 continue
             new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)

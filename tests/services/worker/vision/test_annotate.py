@@ -162,6 +162,25 @@ def test_a_snap_far_from_its_trace_is_measured_in_photo_pixels():
     assert _trace_disagreement(px, traced, blank, corners) > TRACE_AGREE_PX
 
 
+def test_a_trace_at_the_photos_own_resolution_must_agree_with_its_snap_more_closely():
+    from services.worker.vision.annotate import (
+        TRACE_AGREE_NATIVE_PX,
+        TRACE_AGREE_PX,
+        _trace_agree_px,
+    )
+    from services.worker.vision.trace import MAX_TRACE_PPM
+
+    blank = BLANKS["TRK-A"]
+
+    def frontal(s):
+        return {"O": (100.0, 50.0), "P": (100.0 + s * blank.length, 50.0),
+                "R": (100.0 + s * blank.length, 50.0 + s * blank.width), "Q": (100.0, 50.0 + s * blank.width)}
+
+    assert TRACE_AGREE_NATIVE_PX < TRACE_AGREE_PX
+    assert _trace_agree_px(blank, frontal(0.6 * MAX_TRACE_PPM)) == TRACE_AGREE_NATIVE_PX  # a 2 MP photo
+    assert _trace_agree_px(blank, frontal(1.5 * MAX_TRACE_PPM)) == TRACE_AGREE_PX  # traced halved
+
+
 def test_a_curve_is_kept_on_the_blade_and_a_big_move_back_lowers_its_confidence():
     from services.worker.vision.annotate import _keep_inside_blade, _on_blade
     from services.worker.vision.edges import apply_h, homography
