@@ -15,7 +15,10 @@ from integral images, so millions of (a0, a1, w) are scored exhaustively per str
 - the opposite long edge is there (all along for a track key, near the shoulder where a cut
   key is uncut);
 - the blade's material differs from what lies beside its lower edge and beyond its tip (the
-  table), while the handle's material lies beyond the shoulder on both sides of the edge.
+  table), while the handle's material lies beyond the shoulder on both sides of the edge;
+- a track key's groove runs along the middle of its blade: edges there (a ruler's end coming
+  out from under another object has a perfect tip, a track's is broken by the groove's
+  opening, but the ruler is plain inside).
 
 A blade cut on both edges has no long straight edge (only the lands between its cuts lie on
 its edge lines), so its candidate lines also come from the photo at half the search's size,
@@ -45,6 +48,8 @@ COARSE_LINES = 8  # extra candidate lines for a blade cut on both edges, from th
 COARSE_SNAP = 0.03  # of the photo's side: how far from such a line its lands' line is sought
 COARSE_TURN_DEG = 3.0  # ... and how far turned
 BOTH_EDGES = 1.0  # weight of a double-edge blade's two uncut edge stretches (as a straight lower edge's)
+GROOVE = 1.0  # weight of a track blade's groove inside its outline (as the tip's edge, 0.8)
+GROOVE_PX = 5.0  # edge rows across the middle of a track blade (px per WORK_SIDE px of the photo's side) that count as its groove's two walls
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
 SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
@@ -165,6 +170,7 @@ class _Strip:
         eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
         # cumulative sums from integral images (one pass each): along rows, along columns
         ib = cv2.integral(eb, sdepth=cv2.CV_64F)
+        self.eb_box = ib[..., None]  # (2B+2, A+1, 1): box sums of the edges along
         self.cb = ib[1:] - ib[:-1]  # (2B+1, A+1)
         ibw = cv2.integral(eb_wide, sdepth=cv2.CV_64F)
         self.cbw = ibw[1:] - ibw[:-1]
@@ -352,16 +358,24 @@ def score_strip(s: _Strip, m: BladeModel, lmin: float, lmax: float, keep: int = 
     c_tip = _differ(near_tip, beyond)
     shoulder_reg = np.minimum(_differ(h_lo, s_lo), _differ(h_hi, s_hi)) * (1 - _differ(h_lo, h_hi))
     flat = np.exp(-np.sqrt(v_in) / CONTRAST_GREY)
+    # a track's groove runs along the middle of its blade: its two walls are edges there, which
+    # the end of a ruler or a paper's corner (plain, with a perfect tip) lacks
+    if m.cut is Cut.track:
+        rows = s._box(s.eb_box, lo, hi, 0.25 * W, 0.75 * W)[:, 0] * 0.5 * W  # edge rows across it
+        groove = np.minimum(rows / (GROOVE_PX * s.side / WORK_SIDE), 1.0)
+    else:
+        groove = np.zeros_like(W)
     lw = 1.0 if m.lower_straight else 0.5
     score = (lw * on + 0.8 * tip + 0.5 * (sh_lo + sh_hi) + 0.5 * upper
              + 0.6 * c_below + 0.6 * c_above + 0.6 * c_tip + 1.0 * shoulder_reg + 0.3 * flat + 1.0 * handle_reg
-             + BOTH_EDGES * both - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
+             + GROOVE * groove + BOTH_EDGES * both - 0.6 * lw * past_tip - 0.6 * lw * into_handle + SIZE_PRIOR * LN / s.side)
     best = np.argsort(-score)[:keep]
     out = []
     for i in best:
         parts = {"line": float(on[i]), "tip": float(tip[i]), "shoulder": float(0.5 * (sh_lo[i] + sh_hi[i])),
                  "upper": float(upper[i]), "c_below": float(c_below[i]), "c_above": float(c_above[i]), "c_tip": float(c_tip[i]),
-                 "handle": float(handle_reg[i]), "shoulder_region": float(shoulder_reg[i]), "past_tip": float(past_tip[i]), "into_handle": float(into_handle[i])}
+                 "handle": float(handle_reg[i]), "shoulder_region": float(shoulder_reg[i]), "past_tip": float(past_tip[i]), "into_handle": float(into_handle[i]),
+                 "groove": float(groove[i])}
         out.append((float(score[i]), float(A0[i]), float(A1[i]), float(W[i]), parts))
     return out
 

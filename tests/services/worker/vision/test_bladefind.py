@@ -1,4 +1,5 @@
-"""Coarse blade search: a blade cut on both edges, which has no long straight edge, is searched."""
+"""Coarse blade search: a blade cut on both edges, which has no long straight edge, is searched;
+a track blade's groove counts for its outline."""
 
 from __future__ import annotations
 
@@ -111,3 +112,36 @@ def test_a_straight_edged_blanks_rescore_context_has_no_edge_pixels():
     """Only a cut edge's line needs refitting: a straight edge's Hough line already runs on it."""
     small, _, _, _ = _double_edge_photo(1)
     assert bladefind.context(small, seeded_blanks()["KW1"])[3] is None
+
+
+def _track_photo(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A 320x240 photo: a handle and a TRK-A blade (8.6 x 30 mm at 3.75 px/mm, 32 x 112 px) with
+    a wavy groove along its middle, and below it a ruler's end as long and wide as
+    the blade coming out from under a plate, its tip perfect; (BGR float32, the blade's O, P, R, Q)."""
+    rng = np.random.default_rng(seed)
+    img = np.full((240, 320, 3), 70, np.float32)
+    x0, y0, y1 = 110.0, 24.0, 56.0  # the blade from x0 along +x, between rows y0 (upper) and y1 (lower)
+    cv2.rectangle(img, (20, 0), (int(x0), 80), (175, 175, 175), -1)  # the handle, proud on both sides
+    cv2.rectangle(img, (int(x0), int(y0)), (int(x0) + 112, int(y1)), (175, 175, 175), -1)
+    x = np.arange(x0 + 4, x0 + 114)  # the groove runs out at the tip, breaking the tip's edge
+    mid = 40 + 4 * np.sin((x - x0) / 9.0)
+    pts = np.concatenate([np.column_stack([x, mid - 7]), np.column_stack([x, mid + 7])[::-1]])
+    cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], (95, 95, 95), lineType=cv2.LINE_AA, shift=4)
+    cv2.rectangle(img, (100, 150), (212, 182), (215, 215, 215), -1)  # the ruler's end ...
+    cv2.rectangle(img, (0, 150), (100, 182), (215, 215, 215), -1)
+    cv2.circle(img, (80, 166), 45, (150, 150, 150), -1)  # ... from under a coin
+    img = cv2.GaussianBlur(img, (0, 0), 0.7) + rng.normal(0, 2.0, img.shape).astype(np.float32)
+    return img, np.array([[x0, y1], [x0 + 112, y1], [x0 + 112, y0], [x0, y0]])
+
+
+def test_a_track_blades_groove_counts_and_a_plain_strip_has_none():
+    """A track key's groove is edges along the middle of its blade: they count for a track blank's
+    outline there, not for the plain ruler's end beside it, and not for a blank of another cut."""
+    small, truth = _track_photo(1)
+    found = bladefind.search(small, seeded_blanks()["TRK-A"], top=8)
+    best = found[0]
+    assert float(np.max(np.hypot(*(best.quad - truth).T))) < 4
+    assert best.parts["groove"] > 0.8
+    plain = [h for h in found if h.quad[:, 1].min() > 120]  # outlines on the ruler's end
+    assert plain and all(h.parts["groove"] < 0.2 for h in plain)
+    assert bladefind.search(small, seeded_blanks()["KW1"], top=1)[0].parts["groove"] == 0.0
