@@ -484,13 +484,15 @@ def _scale_corners(corners: dict, f_from: float, f_to: float) -> dict:
     return {n: (float(q[i, 0]), float(q[i, 1])) for i, n in enumerate(CORNER_NAMES)}
 
 
-def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_from: dict | None = None) -> dict:
+def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng,
+               camera_from: dict | None = None) -> tuple[dict, dict]:
     """Move the outline from the silhouette to the face edges (full resolution, wall-aware).
 
     Only lines beside which the camera sees a side wall move: their search, centred on the
     silhouette ``corners``, reaches just over the predicted wall (``refine``'s tracer keeps the
     face's edge, not the wall's far one), so it cannot walk on inwards to edges inside the face.
     The camera (hence the wall) comes from ``camera_from`` (a better face outline) if given.
+    (corners, the face lines fitted well: a x + b y + c = 0 by name).
     """
     cur = {k: np.asarray(v, float) for k, v in corners.items()}
     size = (gray.shape[1], gray.shape[0])
@@ -516,19 +518,40 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng, camera_fr
         if name == "tip":
             fits[name] = _tip_face(gray, cur, fits[name], wall_px, reach, rng)
         moved[name] = True
+    good = {n: f.abc for n, f in fits.items() if moved[n] and f is not None and f.ok}
+    return _face_outline(cur, good, blank.width * ppm), good
+
+
+def _face_outline(corners: dict, lines: dict, width_px: float) -> dict:
+    """The silhouette ``corners`` with each corner moved to where its face ``lines`` meet (a line
+    not among them stays where the silhouette put it); a corner that would move half the
+    blade's width ``width_px`` or more stays (the lines crossed elsewhere)."""
+    cur = {k: np.asarray(v, float) for k, v in corners.items()}
     nxt = {}
     for c in CORNER_NAMES:
         names = rf.LINE_OF[c]
-        if not any(moved[n] for n in names):
+        if not any(n in lines for n in names):
             nxt[c] = cur[c]
             continue
-        lines = []
-        for n in names:  # a line that could not be traced again stays where the silhouette put it
-            f = fits[n]
-            lines.append(f.abc if moved[n] and f is not None and f.ok else _line_through(cur, n))
-        p = intersect(lines[0], lines[1]) if lines[0] is not None and lines[1] is not None else None
-        nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * blank.width * ppm else cur[c]
+        p = intersect(*(lines.get(n, _line_through(cur, n)) for n in names))
+        nxt[c] = p if p is not None and np.hypot(*(p - cur[c])) < 0.5 * width_px else cur[c]
     return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
+
+
+def _face_carried(gray: np.ndarray, blank: BlankSpec, sil: dict, face: dict, last: dict, seen: dict) -> dict:
+    """The last face pass's outline ``face`` (its well-fitted lines ``last``), or the one that also
+    keeps the face lines only an earlier pass fitted (``seen``: the latest of each), whichever
+    the camera believes: each pass's camera is another rough guess, and one that sees no wall
+    beside a line leaves it on the silhouette, where an earlier camera saw the wall and the line
+    found the face edge inside it. Kept only where it cuts the camera cost to ``ENDS_GAIN``
+    (the last pass's camera may rightly have seen no wall there)."""
+    if not set(seen) - set(last):
+        return face
+    H = homography(rf.blade_frame(blank), rf.corners_array(sil))
+    carried = _face_outline(sil, seen, blank.width * rf.px_per_mm(H, blank))
+    costs = camera_check.camera_costs(np.array([rf.corners_array(face), rf.corners_array(carried)]),
+                                      (gray.shape[1], gray.shape[0]), blank.length / blank.width)
+    return carried if costs[1] <= ENDS_GAIN * costs[0] else face
 
 
 def _tip_face(gray: np.ndarray, cur: dict, fit, wall_px: float, reach: float, rng):
@@ -615,13 +638,16 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
         sil = _scale_corners(coarse, 1.0, f_fine)
-        face = _face_pass(fine_gray, blank, sil, rng)
+        face, good = _face_pass(fine_gray, blank, sil, rng)
+        seen = dict(good)
         for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            nxt = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
+            nxt, good = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
+            seen.update(good)
             step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
+        face = _face_carried(fine_gray, blank, sil, face, good, seen)
         # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
         # there, well inside the proposal's 3 px, and a person's or the pipeline's own
         # refinement (``improve_annotations`` refines the proposal on the full photo) follows

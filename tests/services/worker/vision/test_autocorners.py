@@ -300,3 +300,27 @@ def test_a_tip_of_the_tables_shade_is_found_by_summing_its_profiles():
     assert min(abs(-(abc[1] * 599.5 + abc[2]) / abc[0] - x_tip) for abc in faint) < 0.5
     fixed = ac._camera_ends(img, wrong, m, blank.length / blank.width, np.random.default_rng(2))
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
+
+
+def test_a_face_line_only_an_earlier_pass_fitted_is_kept_where_the_camera_believes_it():
+    """Each face pass's camera is another rough guess: one that sees no wall beside the tip leaves
+    it on the silhouette (the wall's far edge), where an earlier camera saw the wall and its pass
+    found the face's tip inside it. That earlier tip is kept only where the camera fits it far
+    better; a right silhouette tip stays beside a wrong earlier one."""
+    blank = seeded_blanks()["TRK-A"]
+    f = _Frontal(blank, table=60.0, face=190.0)
+    gray = np.zeros((1200, 1600), np.float32)  # only its size matters: the camera's centre
+    names = ac.CORNER_NAMES
+    true = dict(zip(names, map(tuple, f.quad), strict=True))
+
+    def tip_at(x):  # the tip as a x + b y + c = 0
+        return np.array([1.0, 0.0, -x])
+    wall = f.quad.copy()
+    wall[1:3, 0] += 20.0  # the silhouette's tip on the wall's far edge
+    sil = dict(zip(names, map(tuple, wall), strict=True))
+    kept = ac._face_carried(gray, blank, sil, sil, {}, {"tip": tip_at(f.tip)})
+    assert max(np.hypot(*np.subtract(kept[n], true[n])) for n in names) < 1e-6
+    # the silhouette's tip right, the earlier pass's on a groove's end inside it: the last stays
+    kept = ac._face_carried(gray, blank, true, true, {}, {"tip": tip_at(f.tip - 20.0)})
+    assert kept is true
+    assert ac._face_carried(gray, blank, sil, sil, {"tip": tip_at(f.tip)}, {"tip": tip_at(f.tip)}) is sil
