@@ -18,7 +18,8 @@ Four stages, coarse to fine, each on the resolution its question needs:
    straight line, keeping the outermost strong one (inside its outline a key has straight
    edges too: a groove's walls, warding grooves), so the outline lands on the key's
    silhouette; then, from the camera the outline implies (``walls``), each line is re-traced
-   over the predicted side wall keeping the face's edge (``refine``'s line tracer), and
+   over the predicted side wall keeping the face's edge (``refine``'s line tracer; a line only
+   an earlier pass's camera let it trace is kept where the camera believes it), and
    ``refine_corners`` polishes (``improve_annotations`` refines the proposal again on the full
    photo).
 
