@@ -81,9 +81,7 @@ def find_code_edge(
     half, slope, w = b.root_flat / 2, flank_slope(b), blank.width
     dx = 1.0 / ppm
     # The gradient's noise, measured once on wide profiles (a short one is all edge blur).
-    xs0 = np.arange(0.5, blank.length - 0.5, 4 * dx)
-    probe = np.column_stack([xs0, np.full_like(xs0, 0.5 * w)])
-    noise = find_edges(gray, H, probe, np.tile([0.0, 1.0], (len(xs0), 1)), 0.25 * w, 0.5 / ppm).noise
+    noise = gradient_noise(gray, H, blank, ppm)
 
     def support(xs, ys):
         nonlocal noise
@@ -378,8 +376,44 @@ def division_departure(x: np.ndarray, y: np.ndarray, at: float) -> float:
     return float(np.max(np.abs(y[zone] - np.polyval(p, x[zone] - at))))
 
 
-def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
-                    smooth: bool) -> tuple[np.ndarray, np.ndarray, float]:
+END_PICK_PX = 1.0  # a carried end is supported by an edge found within this far of it (photo px)
+END_PICK_CLEAR_PX = 1.5  # ... not within this far of the end itself, where the tip's or the handle's edge crosses
+END_PICK_GAIN = 2.0  # another carried end replaces the parabola only with this much more support (SNR)
+
+
+def gradient_noise(gray: np.ndarray, H: np.ndarray, blank: BlankSpec, ppm: float) -> float:
+    """The photo's gradient noise on the blade, measured once on wide profiles (a short one is all edge blur)."""
+    xs0 = np.arange(0.5, blank.length - 0.5, 4.0 / ppm)
+    probe = np.column_stack([xs0, np.full_like(xs0, 0.5 * blank.width)])
+    return find_edges(gray, H, probe, np.tile([0.0, 1.0], (len(xs0), 1)), 0.25 * blank.width, 0.5 / ppm).noise
+
+
+def _best_end(gray, H, ppm, noise, at, xe, cands) -> int:
+    """Which carried end (of ``cands``, y over ``xe`` mm; the first the default) the photo's edge supports.
+
+    A track's groove still bends at its ends, and how much the last traced stretch cannot say: a
+    parabola over 1 mm overshoots where the groove turns within the end zone, a shorter one
+    where the trace wobbles. The edge itself is still there up to a pixel or two from the tip's
+    (or the handle's) edge, only too short to trace: the mean capped SNR of an edge within
+    ``END_PICK_PX`` of each candidate decides, and another candidate wins only by ``END_PICK_GAIN``.
+    """
+    sel = np.abs(xe - at) >= END_PICK_CLEAR_PX / ppm
+    if sel.sum() < 2:
+        return 0
+    score = []
+    for ye in cands:
+        base = np.column_stack([xe[sel], ye[sel]])
+        hits = find_edges(gray, H, base, _model_normals(xe[sel], ye[sel]), SEARCH_PX / ppm, 0.5 / ppm,
+                          k=3, noise=noise, step_ratio=3.0)
+        near = np.abs(np.nan_to_num(hits.offset, nan=np.inf)) <= END_PICK_PX / ppm
+        st = np.where(near, np.nan_to_num(hits.strength), 0.0).max(axis=1)
+        score.append(float(np.mean(np.minimum(st / hits.noise, TRACE_CAP))))
+    best = int(np.argmax(score))
+    return best if score[best] >= score[0] + END_PICK_GAIN else 0
+
+
+def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float, smooth: bool,
+                    pick=None) -> tuple[np.ndarray, np.ndarray, float]:
     """Carry a traced curve on to x = 0 and x = length from its last stretches traced.
 
     An edge cut is straight pieces (flanks and roots): a line fitted over the last ``ds``. A
@@ -387,6 +421,9 @@ def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
     parabola fitted over the last ``2 ds`` (the line missed a track's tip by 2-5 px on the
     development photos). Also returns how far (mm) the parabola and the line part at the ends:
     what the photo cannot tell there, the extrapolation's own uncertainty (0 for a line).
+    ``pick(end, xe, candidates) -> index``: which of the carried ends to take (the parabola over
+    ``2 ds``, over ``ds``, the line), e.g. the one the photo's edge in the end zone supports; by
+    default the parabola over ``2 ds``.
     """
     xs, ys = [x], [y]
     step = float(np.median(np.diff(x))) if len(x) > 1 else 0.0
@@ -404,6 +441,10 @@ def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float,
         xe = last + (end - last) * np.arange(1, n + 1) / n
         ye = np.polyval(model, xe)
         spread = max(spread, float(abs(ye[-1] - np.polyval(line, end))))
+        if pick is not None and model is not line:
+            short = np.polyfit(x[near], y[near], 2) if near.sum() >= 6 else line
+            cands = [ye, np.polyval(short, xe), np.polyval(line, xe)]
+            ye = cands[pick(end, xe, cands)]
         if end == 0.0:
             xs.insert(0, xe[::-1])
             ys.insert(0, ye[::-1])
@@ -434,6 +475,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
         split = blank.division
     sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split)]
+    noise = gradient_noise(gray, H, blank, ppm) if blank.cut is Cut.track else 0.0
     out = {}
     for n in blank.cut.curves:
         parts = [sec[n] for sec in sections]
@@ -464,8 +506,17 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
             x, y, bridged = bridge_gaps(x, y[keep], sup_k)
         else:
             yc, y = yc[keep], y[keep]
-        xc, yc, spread = _extend_to_ends(xc, yc, blank.length, 2 * end, blank.cut is Cut.track)
-        x, y, _ = _extend_to_ends(x, y, blank.length, 2 * end, blank.cut is Cut.track)
+        chosen = {}
+        if blank.cut is Cut.track:
+            def pick(at, xe, cands, chosen=chosen):
+                chosen[at] = _best_end(gray, H, ppm, noise, at, xe, cands)
+                return chosen[at]
+        else:
+            pick = None
+        x, y, _ = _extend_to_ends(x, y, blank.length, 2 * end, blank.cut is Cut.track, pick)
+        # the halved trace's ends go the same way (its spread, the flag, stays the parabola's)
+        xc, yc, spread = _extend_to_ends(xc, yc, blank.length, 2 * end, blank.cut is Cut.track,
+                                         (lambda at, xe, cands, c=chosen: c.get(at, 0)) if chosen else None)
         if coarse is not None:
             coarse[n] = np.column_stack([xc, yc])
         margin = float(np.percentile(mar, 5))

@@ -14,10 +14,12 @@ from services.worker.vision.autocurves import (
     BRIDGE_MAX_MM,
     BRIDGE_SNR,
     BRIDGE_WIN_MM,
+    _best_end,
     _extend_to_ends,
     bridge_gaps,
     curve_band,
     division_departure,
+    gradient_noise,
     trace_curves,
     wall_depth,
 )
@@ -69,6 +71,49 @@ def test_a_tracks_ends_follow_its_bend_an_edge_cuts_its_straight_piece():
     flank = np.where(x < 5.0, 3.0, 3.0 + 1.5 * (x - 5.0))  # a root, then a straight flank
     xs, ys, spread = _extend_to_ends(x, flank, 10.0, 0.5, smooth=False)
     assert abs(ys[-1] - (3.0 + 1.5 * 5.0)) < 1e-6 and abs(ys[0] - 3.0) < 1e-6 and spread == 0.0
+
+
+def _turning_tip_photo(ppm: float, seed: int = 5):
+    """A photo of a groove edge that runs down at slope 0.6 and turns flat 0.2 mm before the tip
+    (x = 10 mm), where the tip's edge crosses it: face 150 above, groove 60 below, table 20 past the tip."""
+    pad = 40
+    H = np.array([[ppm, 0.0, pad], [0.0, ppm, pad], [0.0, 0.0, 1.0]])
+    yy, xx = np.mgrid[0:int(6 * ppm) + 2 * pad, 0:int(10 * ppm) + 2 * pad]
+    xm, ym = (xx - pad) / ppm, (yy - pad) / ppm
+    img = np.where(ym >= _turning(xm), 150.0, 60.0)
+    img = np.where(xm > 10.0, 20.0, img).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + np.random.default_rng(seed).normal(0, 2.0, img.shape).astype(np.float32)
+    return img, H
+
+
+def _turning(x):
+    # slope -0.6 up to 9.2 mm, then turning (slope -0.6 (1 - u)^2) to flat at 9.8 mm
+    u = np.clip((x - 9.2) / 0.6, 0, 1)
+    return 3.0 - 0.6 * (x - 9.2) * (x < 9.2) - 0.36 * (u - u ** 2 + u ** 3 / 3)
+
+
+def test_a_tracks_carried_end_is_the_one_the_photos_edge_in_the_end_zone_supports():
+    ppm = 18.0
+    img, H = _turning_tip_photo(ppm)
+    blank = BLANKS["TRK-A"]
+    noise = gradient_noise(img, H, blank, ppm)
+    xe = np.linspace(9.56, 10.0, 9)
+    truth = _turning(xe)
+    off = 3.0 / ppm
+    # the edge decides: of carried ends 3 px off, on the edge, and 5 px off, the one on it
+    assert _best_end(img, H, ppm, noise, 10.0, xe, [truth - off, truth, truth + 5 * off / 3]) == 1
+    # another end as good as the default does not replace it
+    assert _best_end(img, H, ppm, noise, 10.0, xe, [truth, truth + 0.2 / ppm, truth - off]) == 0
+    # a trace to 0.44 mm of the tip carried on: the 1 mm parabola overshoots the turn, the photo picks better
+    x = np.arange(0.44, 10.0 - 0.44 + 1e-9, 1 / ppm)
+    y = _turning(x)
+    xs, ys, spread = _extend_to_ends(x, y, 10.0, 0.88, smooth=True)
+    xp, yp, spread_p = _extend_to_ends(x, y, 10.0, 0.88, smooth=True,
+                                       pick=lambda at, xx, cands: _best_end(img, H, ppm, noise, at, xx, cands))
+    tip = xs > 10.0 - 0.44
+    assert np.allclose(xs, xp) and spread_p == spread  # the flag's spread stays the parabola's
+    err, err_p = (np.max(np.abs(v[tip] - _turning(xs[tip]))) * ppm for v in (ys, yp))
+    assert err > 2.0 and err_p < 0.5 * err
 
 
 def _wave(x):
