@@ -381,9 +381,10 @@ END_PICK_CLEAR_PX = 1.5  # ... not within this far of the end itself, where the 
 END_PICK_GAIN = 2.0  # another carried end replaces the parabola only with this much more support (SNR)
 
 
-def gradient_noise(gray: np.ndarray, H: np.ndarray, blank: BlankSpec, ppm: float) -> float:
-    """The photo's gradient noise on the blade, measured once on wide profiles (a short one is all edge blur)."""
-    xs0 = np.arange(0.5, blank.length - 0.5, 4.0 / ppm)
+def gradient_noise(gray: np.ndarray, H: np.ndarray, blank: BlankSpec, ppm: float, every_px: float = 4.0) -> float:
+    """The photo's gradient noise on the blade, measured once on wide profiles (a short one is all
+    edge blur), one every ``every_px`` photo px along the blade."""
+    xs0 = np.arange(0.5, blank.length - 0.5, every_px / ppm)
     probe = np.column_stack([xs0, np.full_like(xs0, 0.5 * blank.width)])
     return find_edges(gray, H, probe, np.tile([0.0, 1.0], (len(xs0), 1)), 0.25 * blank.width, 0.5 / ppm).noise
 
@@ -475,7 +476,8 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
         split = blank.division
     sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split)]
-    noise = gradient_noise(gray, H, blank, ppm) if blank.cut is Cut.track else 0.0
+    # (for the ends' choice a profile every 16 px is enough: 20 ms per 12 MP photo, not 75)
+    noise = gradient_noise(gray, H, blank, ppm, 16.0) if blank.cut is Cut.track else 0.0
     out = {}
     for n in blank.cut.curves:
         parts = [sec[n] for sec in sections]
