@@ -620,8 +620,10 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     margin = (top.score - rival) / max(abs(top.score), 1e-9)
     top_quad = top.quad
     edges = keymask.blade_edges(mid, top_quad, m)
-    if edges is not None and edges[2] >= WIDTH_CLEAR:
-        top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
+    if edges is not None:  # each long edge moved only where the key's material clearly ends there
+        b_low, b_up, c_low, c_up = edges
+        top_quad = keymask.with_edges(top_quad, b_low if c_low >= WIDTH_CLEAR else None,
+                                      b_up if c_up >= WIDTH_CLEAR else None)
     # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
     # already sub-pixel
     quad_fine = _to_scale(top_quad, f_mid, f_fine)

@@ -36,11 +36,13 @@ def _frame(quad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float,
     return O, u, n, L, w
 
 
-def blade_edges(image: np.ndarray, quad: np.ndarray, m: BladeModel) -> tuple[float, float, float] | None:
-    """(lower edge's offset, upper edge's offset, clarity 0..1) across the outline's lower edge, or None.
+def blade_edges(image: np.ndarray, quad: np.ndarray, m: BladeModel) -> tuple[float, float, float, float] | None:
+    """(lower edge's offset, upper edge's offset, their clarities 0..1) across the outline's lower
+    edge, or None.
 
     Offsets are px along the normal from O→P into the blade (the outline itself is (0, width));
-    clarity is how sharply the key's share falls at the weaker of the two. ``image``: BGR
+    an edge's clarity is how sharply the key's share falls there (each edge its own: where the
+    table beside one edge has the key's colours, the other's drop is still clear). ``image``: BGR
     (0..255) in the outline's px; ``quad``: O, P, R, Q there. Either long edge of the outline
     may have snapped to an edge inside the blade (a groove), so both are searched, each as far
     as the blank's length:width under the search's perspective band allows.
@@ -120,20 +122,23 @@ def blade_edges(image: np.ndarray, quad: np.ndarray, m: BladeModel) -> tuple[flo
         if len(ins) == 0 or len(out) == 0:
             return 0.0
         return float(np.clip(ins.mean() - out.mean(), 0, 1))
-    c = min(clear(up, (k_up - 5, k_up), (k_up, k_up + 5)), clear(lo, (k_lo, k_lo + 5), (k_lo - 5, k_lo)))
-    return float(b_low), float(b_up), c
+    c_up = clear(up, (k_up - 5, k_up), (k_up, k_up + 5))
+    c_low = clear(lo, (k_lo, k_lo + 5), (k_lo - 5, k_lo))
+    return float(b_low), float(b_up), c_low, c_up
 
 
-def with_edges(quad: np.ndarray, b_low: float, b_up: float) -> np.ndarray:
+def with_edges(quad: np.ndarray, b_low: float | None, b_up: float | None) -> np.ndarray:
     """The outline with its long edges moved to offsets ``b_low``, ``b_up`` across O→P (px),
-    each corner along its own short edge (so the shoulder and tip lines keep their directions)."""
-    O, P, R, Q = quad
+    each corner along its own short edge (so the shoulder and tip lines keep their directions);
+    an edge given as None stays where it is."""
     _, _, n, _, _ = _frame(quad)
     out = quad.copy()
     for lo_i, hi_i in ((0, 3), (1, 2)):
         d = quad[hi_i] - quad[lo_i]
         k = float(d @ n)
         e = d / k if k > 1e-6 else n
-        out[lo_i] = quad[lo_i] + b_low * e
-        out[hi_i] = quad[lo_i] + b_up * e
+        if b_low is not None:
+            out[lo_i] = quad[lo_i] + b_low * e
+        if b_up is not None:
+            out[hi_i] = quad[lo_i] + b_up * e
     return out
