@@ -40,9 +40,26 @@ def test_an_outline_snapped_to_a_groove_gets_the_blades_silhouette_back(inside):
     snapped = np.array([O + inside * W * up, P + inside * W * up, R, Q])  # the lower edge snapped inside the blade
     found = keymask.blade_edges(img, snapped, BladeModel(blank))
     assert found is not None
-    b_low, b_up, clear = found
-    assert clear > 0.5
+    b_low, b_up, clear_low, clear_up = found
+    assert min(clear_low, clear_up) > 0.5
     fixed = keymask.with_edges(snapped, b_low, b_up)
+    assert np.max(np.linalg.norm(fixed - truth, axis=1)) < 0.04 * W
+
+
+def test_an_object_of_the_keys_colour_beside_one_edge_leaves_the_other_edges_drop_clear():
+    # a metal-coloured wedge against the lower edge (the key's share beyond it falls gradually):
+    # that edge's drop is unclear, but the upper edge, snapped to the groove, still comes back
+    blank = seeded_blanks()["TRK-A"]
+    img, truth = _drawn_key(np.random.default_rng(3), blank)
+    O, P, R, Q = truth
+    W = float(np.linalg.norm(Q - O))
+    up = (Q - O) / W
+    wedge = np.array([O + 0.05 * (P - O), P - 0.05 * (P - O), P - 0.05 * (P - O) - 0.8 * W * up])
+    cv2.fillPoly(img, [wedge.astype(np.int32)], (170, 175, 180))
+    snapped = np.array([O, P, P + 0.6 * W * up, O + 0.6 * W * up])
+    b_low, b_up, clear_low, clear_up = keymask.blade_edges(img, snapped, BladeModel(blank))
+    assert clear_low < 0.3 < 0.5 < clear_up
+    fixed = keymask.with_edges(snapped, None, b_up)
     assert np.max(np.linalg.norm(fixed - truth, axis=1)) < 0.04 * W
 
 
@@ -50,6 +67,9 @@ def test_with_edges_moves_each_corner_along_its_own_short_edge():
     quad = np.array([[0.0, 10.0], [100.0, 12.0], [98.0, -20.0], [2.0, -18.0]])
     out = keymask.with_edges(quad, 0.0, 14.0)
     assert np.allclose(out[:2], quad[:2])
+    kept = keymask.with_edges(quad, None, 14.0)  # an edge given as None stays
+    assert np.allclose(kept, out)
+    assert np.allclose(keymask.with_edges(quad, 3.0, None)[2:], quad[2:])
     for lo, hi in ((0, 3), (1, 2)):  # Q stays on the line O-Q, R on P-R
         d, e = quad[hi] - quad[lo], out[hi] - quad[lo]
         assert abs(d[0] * e[1] - d[1] * e[0]) < 1e-6
