@@ -12,7 +12,8 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``margin``.
 3. **Silhouette** (``keymask``, on the ``MID_SIDE`` photo): a GrabCut key/table segmentation
    seeded by the best outline moves its long edges to where the key's material ends (an edge
-   snapped to a groove's wall comes back to the blade's own).
+   snapped to a groove's wall comes back to the blade's own), each only where the key's share
+   drops clearly there.
 4. **Fine** (photo reduced to at most ``FINE_SIDE`` px): each boundary line (lower and upper
    edge, tip, the handle's proud shoulder) is traced across its length and fitted as a
    straight line, keeping the outermost strong one (inside its outline a key has straight
