@@ -12,7 +12,8 @@ Four stages, coarse to fine, each on the resolution its question needs:
    ``margin``.
 3. **Silhouette** (``keymask``, on the ``MID_SIDE`` photo): a GrabCut key/table segmentation
    seeded by the best outline moves its long edges to where the key's material ends (an edge
-   snapped to a groove's wall comes back to the blade's own).
+   snapped to a groove's wall comes back to the blade's own), each only where the key's share
+   drops clearly there.
 4. **Fine** (photo reduced to at most ``FINE_SIDE`` px): each boundary line (lower and upper
    edge, tip, the handle's proud shoulder) is traced across its length and fitted as a
    straight line, keeping the outermost strong one (inside its outline a key has straight
@@ -80,7 +81,7 @@ WALL_MIN_PX = 1.5  # a wall narrower than this needs no face pass (it merges wit
 TIP_FACE_SHARE = 0.25  # of the tip's profiles: the face beside a groove's run-out must still explain this many
 FINE_SIDE = 2000  # longest side (px) the silhouette and the face pass are traced on
 REFINE_PASSES = 1  # refine_corners passes at most (on the photo reduced to FINE_SIDE)
-WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at its width to be believed
+WIDTH_CLEAR = 0.3  # the silhouette's key share must drop this much at a long edge for the edge to be believed
 ASPECT_BAD = 0.04  # |log| aspect error of a square outline that no 3 px corner error makes (4 % of a 75 px wide blade)
 ASPECT_VETO = 0.5  # the trust left to such an outline (below confidence.LOW)
 MARGIN_FULL = 0.25  # relative lead of the score over a different outline that gives full confidence
@@ -620,8 +621,10 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     margin = (top.score - rival) / max(abs(top.score), 1e-9)
     top_quad = top.quad
     edges = keymask.blade_edges(mid, top_quad, m)
-    if edges is not None and edges[2] >= WIDTH_CLEAR:
-        top_quad = keymask.with_edges(top_quad, edges[0], edges[1])
+    if edges is not None:  # each long edge moved only where the key's material clearly ends there
+        b_low, b_up, c_low, c_up = edges
+        top_quad = keymask.with_edges(top_quad, b_low if c_low >= WIDTH_CLEAR else None,
+                                      b_up if c_up >= WIDTH_CLEAR else None)
     # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
     # already sub-pixel
     quad_fine = _to_scale(top_quad, f_mid, f_fine)
