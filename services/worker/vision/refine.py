@@ -82,6 +82,8 @@ UNTRUSTED_MOVE_PX = CURVE_CLICK_SIGMA_PX  # ... further from its click than the 
 TRUST_MIN_PROFILES = 5  # a segment with fewer profiles than this cannot be judged either way
 MERGED_WALL_PX = 6.0  # a visible wall up to this wide merges with the face edge in the blur: fit both
 AGREE_PX = 1.0  # a gradient peak this close to the modelled face edge marks the same edge
+RUN_GAP_PX = 20.0  # a line's inliers this far apart along it form separate runs ...
+RUN_AGREE_PX = 1.0  # ... and a run this far off its strongest run's own line (beyond that line's error) is another edge
 BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
 
 
@@ -193,6 +195,10 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
     px = apply_h(H, base + np.nan_to_num(off)[:, None] * nrm)
     px[~np.isfinite(off)] = np.nan
     fit = fit_line(px, st, np.arange(n), tol=1.0, rng=rng)
+    if fit is not None and name != "shoulder" and not runs:
+        # (the shoulder's two runs are the handle's two sides; a bitted edge's uncut runs are
+        # crests the cutter may have rounded or slanted, so its runs need not be collinear)
+        fit = _one_edge(fit, px, st)
     if fit is not None:
         enough = fit.inliers >= max(12, LINE_MIN_SHARE * fit.candidates)
         supported = enough and fit.spread >= 0.25 * expected * ppm
@@ -207,6 +213,48 @@ def trace_line(gray, H, blank, name, ppm, search_px, rng, noise=None, tip_face=N
         if faint is not None and faint.spread >= 0.25 * expected * ppm:
             fit = faint
     return fit, hits.noise
+
+
+def _one_edge(fit: LineFit, px: np.ndarray, w: np.ndarray) -> LineFit:
+    """The line refitted to its strongest run of inliers and the runs that agree with it.
+
+    Where the face edge is clear over one stretch and an edge just outside it (a wall's far edge,
+    the shadow's contact) over another, one line through both fits each run within the inlier
+    band but is tilted: carried to a corner it misses by the two edges' gap (a track's upper edge:
+    2.3 px at its tip). A run's own line shows it; a short run's own slope is too uncertain to
+    judge the others, so they stay (its profiles' errors are not independent: a short run's
+    scatter understates them, so each counts at least ``EDGE_SIGMA_PX``). ``px`` (n, 2) one candidate per profile, ``w`` (n,) weights.
+    The refits draw from their own generator: the corners' other lines see the same draws."""
+    rng = np.random.default_rng(len(px))
+    d = px @ fit.abc[:2] + fit.abc[2]
+    inl = np.flatnonzero(np.isfinite(d) & (np.abs(d) < 1.0) & (w > 0))
+    along = px[inl] @ np.array([-fit.abc[1], fit.abc[0]])
+    order = inl[np.argsort(along)]
+    along = np.sort(along)
+    run = np.r_[0, np.cumsum(np.diff(along) > RUN_GAP_PX)]
+    if run[-1] == 0:
+        return fit
+    strongest = int(np.argmax(np.bincount(run, weights=w[order])))
+    mine = order[run == strongest]
+    own = fit_line(px[mine], w[mine], mine, tol=1.0, rng=rng)
+    if own is None:
+        return fit
+    keep = [mine]
+    for r in range(run[-1] + 1):
+        if r == strongest:
+            continue
+        pts = order[run == r]
+        off = float(np.median(px[pts] @ own.abc[:2] + own.abc[2]))
+        reach = float(np.median(np.abs((px[pts] - own.centre) @ np.array([-own.abc[1], own.abc[0]]))))
+        err = max(own.rms, EDGE_SIGMA_PX) * np.sqrt((1.0 + 12.0 * (reach / max(own.spread, 1e-6)) ** 2) / max(own.inliers, 1))
+        if abs(off) <= max(RUN_AGREE_PX, 3.0 * err):
+            keep.append(pts)
+    if len(keep) == run[-1] + 1:
+        return fit
+    sel = np.concatenate(keep)
+    out = fit_line(px[sel], w[sel], sel, tol=1.0, rng=rng) or own
+    out.candidates = fit.candidates
+    return out
 
 
 def _faint_line(gray, H, base, nrm, ppm, search_px, wall, face) -> LineFit | None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from services.worker.vision.edges import apply_h, find_edges, fit_line, homography, intersect
-from services.worker.vision.refine import blade_frame, refine_corners, refine_curve
+from services.worker.vision.refine import _one_edge, blade_frame, refine_corners, refine_curve
 from shared.schemas.blank import BlankSpec
 from tests.services.worker.vision.scene import curve_deviation, render
 
@@ -280,3 +280,34 @@ def test_a_tip_seen_only_next_to_its_corner_is_still_a_line():
     # the tip's ends) or the photo's scale, the tip keeps a tenth of the width clear
     for base, _, _ in (line_profiles(blank, "tip", 0.1), line_profiles(blank, "tip", 0.1, None, ppm)):
         assert base[0, 1] >= 0.1 * w - 1e-9 and base[-1, 1] <= 0.9 * w
+
+
+def _two_runs(gap_px: float, n_far: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One candidate per profile (every 2 px along x): a long run on the face edge (y = 0) and a
+    short run ``gap_px`` outside it (y = gap_px) 6 mm further on, both with 0.15 px noise."""
+    x = np.r_[np.arange(0.0, 160.0, 2.0), np.arange(500.0, 500.0 + 2 * n_far, 2.0)]
+    y = np.r_[np.zeros(80), np.full(n_far, gap_px)] + rng.normal(0.0, 0.15, len(x))
+    return np.column_stack([x, y]), np.ones(len(x))
+
+
+def test_a_line_through_two_edges_keeps_its_strongest_run():
+    """A face edge clear over one stretch and an edge 2.5 px outside it over another: one line
+    fits both within the inlier band but is tilted; refitted, it follows the stronger run."""
+    rng = np.random.default_rng(3)
+    px, w = _two_runs(2.5, 20, rng)
+    fit = fit_line(px, w, np.arange(len(px)), tol=1.0, rng=rng)
+    a, b, c = fit.abc
+    assert abs(-(a * 540 + c) / b) > 1.5  # the joint line is pulled out at the far run
+    one = _one_edge(fit, px, w)
+    a, b, c = one.abc
+    assert abs(-(a * 540 + c) / b) < 0.3 and one.inliers == 80
+    assert one.candidates == fit.candidates
+
+
+def test_collinear_runs_keep_the_joint_line():
+    """Runs of one straight edge separated by a gap (a groove's opening, a glint) agree: the line
+    through all of them is kept as it was."""
+    rng = np.random.default_rng(4)
+    px, w = _two_runs(0.0, 20, rng)
+    fit = fit_line(px, w, np.arange(len(px)), tol=1.0, rng=rng)
+    assert _one_edge(fit, px, w) is fit
