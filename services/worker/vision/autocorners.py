@@ -55,6 +55,7 @@ from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import (
+    apply_h,
     find_edges,
     fit_line,
     gradient_profiles,
@@ -323,11 +324,12 @@ CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upp
 
 
 def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.BladeModel, ratio: float, rng,
-                  names: tuple[str, ...], reach: float, faint: tuple[str, ...] = ()) -> tuple[np.ndarray, float]:
+                  names: tuple[str, ...], reach: float, faint: tuple[str, ...] = (),
+                  extra: dict | None = None) -> tuple[np.ndarray, float]:
     """Of ``quad`` (camera cost ``cost``) and the outlines made by replacing one of its lines
     ``names`` with a straight edge of the photo within ``reach`` px of it (for the lines
-    ``faint`` also the edges only the summed profiles show), the one a centred camera fits
-    best: (outline, camera cost)."""
+    ``faint`` also the edges only the summed profiles show; ``extra``: more candidate lines by
+    name), the one a centred camera fits best: (outline, camera cost)."""
     size = (gray.shape[1], gray.shape[0])
     best_cost = cost
     w = float(np.hypot(*(quad[3] - quad[0])))
@@ -340,6 +342,7 @@ def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.
         cands = [f.abc for f in found if f.inliers >= CAMERA_SUPPORT * n]
         if name in faint:
             cands += _faint_edges(gray, a, b, reach, ENDS_FAINT)
+        cands += (extra or {}).get(name, [])
         outlines = []
         for abc in cands:
             trial = dict(lines, **{name: abc})
@@ -371,7 +374,7 @@ def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel
     return new if new_cost <= CAMERA_OK else quad
 
 
-def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: _Blade, ratio: float, rng) -> np.ndarray:
     """A tip or shoulder a few % of the length off (a groove's end, a handle's wall's far edge)
     leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
     right outline does not show: where it does, try the straight edges just beside the ends and
@@ -380,8 +383,30 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     if cost <= ENDS_COST:
         return quad
     ln = float(np.hypot(*(quad[1] - quad[0])))
-    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln, faint=("tip",))
+    inside = _shoulder_inside_wall(quad, m.blank, gray.shape)
+    extra = {} if inside is None else {"shoulder": [inside]}
+    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln, faint=("tip",),
+                                  extra=extra)
     return new if new_cost <= ENDS_GAIN * cost else quad
+
+
+def _shoulder_inside_wall(quad: np.ndarray, blank: BlankSpec, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The outline's shoulder line moved onto the handle's face, were it on the far edge of the
+    handle's wall the outline's camera predicts (a x + b y + c = 0; None where no wall shows).
+
+    A camera over the blade sees the wall below the handle's proud edges even at no tilt; where
+    the face edge beside it is as light as the wall, only the far edge is an edge on that side,
+    and no line through the photo's edges is the face's."""
+    H = homography(rf.blade_frame(blank), quad)
+    base, nrm, _ = rf.line_profiles(blank, "shoulder", 1.0)
+    if len(base) == 0:
+        return None
+    # mm towards the tip (the profiles' normal): where the wall's far edge shows beside the face
+    wall = float(np.mean(wall_offsets(H, (shape[1], shape[0]), blank.thickness, base, np.tile(nrm, (len(base), 1)))))
+    if -rf.FACE_SIDE["shoulder"] * wall * rf.px_per_mm(H, blank) < WALL_MIN_PX:
+        return None
+    p, q = apply_h(H, np.array([[-wall, 0.0], [-wall, blank.width]]))
+    return _line_through({"O": p, "Q": q}, "shoulder")
 
 
 def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndarray, float] | None:

@@ -167,7 +167,7 @@ def test_a_line_on_a_groove_moves_to_where_the_camera_sees_the_blanks_rectangle(
     """An upper edge on a warding groove (the long-edge repair), a tip on a groove's end (the ends')."""
     blank = seeded_blanks()["TRK-A"]
     img, truth, wrong = _frontal_blade(blank, groove)
-    m = bladefind.BladeModel(blank)
+    m = ac._Blade(blank)
     fixed = getattr(ac, repair)(img, wrong, m, blank.length / blank.width, np.random.default_rng(1))
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
 
@@ -176,7 +176,7 @@ def test_a_line_on_a_groove_moves_to_where_the_camera_sees_the_blanks_rectangle(
 def test_an_outline_the_camera_believes_is_kept_beside_a_groove(groove):
     blank = seeded_blanks()["TRK-A"]
     img, truth, _ = _frontal_blade(blank, groove)
-    m = bladefind.BladeModel(blank)
+    m = ac._Blade(blank)
     ratio = blank.length / blank.width
     assert ac._camera_complete(img, truth, m, ratio, np.random.default_rng(1)) is truth
     assert ac._camera_ends(img, truth, m, ratio, np.random.default_rng(2)) is truth
@@ -290,7 +290,7 @@ def test_a_tip_of_the_tables_shade_is_found_by_summing_its_profiles():
     the sum over the tip's profiles does, and the camera then takes it."""
     blank = seeded_blanks()["TRK-A"]
     img, truth, wrong = _faint_tip_blade(blank)
-    m = bladefind.BladeModel(blank)
+    m = ac._Blade(blank)
     a, b, _ = ac._segments(wrong, m)["tip"]
     reach = ac.ENDS_REACH * float(np.hypot(*(wrong[1] - wrong[0])))
     x_tip = truth[1, 0]
@@ -324,3 +324,26 @@ def test_a_face_line_only_an_earlier_pass_fitted_is_kept_where_the_camera_believ
     kept = ac._face_carried(gray, blank, true, true, {}, {"tip": tip_at(f.tip - 20.0)})
     assert kept is true
     assert ac._face_carried(gray, blank, sil, sil, {"tip": tip_at(f.tip)}, {"tip": tip_at(f.tip)}) is sil
+
+
+def test_a_shoulder_on_the_handles_wall_moves_onto_the_handles_face_where_the_camera_believes_it():
+    """A camera over the blade sees the wall below the handle's proud edges even at no tilt, and
+    where the handle's face edge is as light as the wall only the far edge shows: the shoulder
+    moved in by the wall the camera predicts is a candidate the camera judges. The wall is
+    beside the handle, so the blade alone (as here) gives no other straight edge there."""
+    blank = seeded_blanks()["TRK-C"]
+    f = _Frontal(blank, table=60.0, face=190.0)
+    img = f.photo()
+    m = ac._Blade(blank)
+    inside = ac._shoulder_inside_wall(f.quad, blank, img.shape)
+    assert inside is not None
+    x_in = -(inside[1] * f.cy + inside[2]) / inside[0]
+    wall = f.x0 - x_in  # px: the wall shows towards the tip, so the face lies towards the handle
+    assert ac.WALL_MIN_PX <= wall < 0.2 * f.width, wall
+    wrong = f.quad.copy()
+    wrong[[0, 3], 0] += wall  # the shoulder on the wall's far edge
+    fixed = ac._camera_ends(img, wrong, m, blank.length / blank.width, np.random.default_rng(2))
+    # (the wall is predicted by the wrong outline's camera, which sees the key a little nearer)
+    assert np.max(np.hypot(*(fixed - f.quad).T)) < 0.1 * wall
+    # a right shoulder stays
+    assert ac._camera_ends(img, f.quad, m, blank.length / blank.width, np.random.default_rng(2)) is f.quad
