@@ -519,7 +519,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng,
     silhouette ``corners``, reaches just over the predicted wall (``refine``'s tracer keeps the
     face's edge, not the wall's far one), so it cannot walk on inwards to edges inside the face.
     The camera (hence the wall) comes from ``camera_from`` (a better face outline) if given.
-    (corners, the face lines fitted well: a x + b y + c = 0 by name).
+    (corners, the face lines fitted well, those fitted but too few of whose profiles saw an edge
+    on them: a x + b y + c = 0 by name).
     """
     cur = {k: np.asarray(v, float) for k, v in corners.items()}
     size = (gray.shape[1], gray.shape[0])
@@ -546,7 +547,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng,
             fits[name] = _tip_face(gray, cur, fits[name], wall_px, reach, rng)
         moved[name] = True
     good = {n: f.abc for n, f in fits.items() if moved[n] and f is not None and f.ok}
-    return _face_outline(cur, good, blank.width * ppm), good
+    unsure = {n: f.abc for n, f in fits.items() if moved[n] and f is not None and not f.ok}
+    return _face_outline(cur, good, blank.width * ppm), good, unsure
 
 
 def _face_outline(corners: dict, lines: dict, width_px: float) -> dict:
@@ -667,16 +669,23 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
         sil = _scale_corners(coarse, 1.0, f_fine)
-        face, good = _face_pass(fine_gray, blank, sil, rng)
-        seen = dict(good)
+        face, good, unsure = _face_pass(fine_gray, blank, sil, rng)
+        seen, doubted = dict(good), dict(unsure)
         for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            nxt, good = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
+            nxt, good, unsure = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
             seen.update(good)
+            doubted.update(unsure)
             step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
         face = _face_carried(fine_gray, blank, sil, face, good, seen)
+        # a line no pass fitted well, whose profiles too seldom saw an edge on it (a handle's
+        # face edge as light as its wall on one side), is only a candidate: each alone on the
+        # face outline, kept where the camera believes it as above
+        for name, line in doubted.items():
+            if name not in seen:
+                face = _face_carried(fine_gray, blank, face, face, {}, {name: line})
         # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
         # there, well inside the proposal's 3 px, and a person's or the pipeline's own
         # refinement (``improve_annotations`` refines the proposal on the full photo) follows

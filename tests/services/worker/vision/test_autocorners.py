@@ -347,3 +347,22 @@ def test_a_shoulder_on_the_handles_wall_moves_onto_the_handles_face_where_the_ca
     assert np.max(np.hypot(*(fixed - f.quad).T)) < 0.1 * wall
     # a right shoulder stays
     assert ac._camera_ends(img, f.quad, m, blank.length / blank.width, np.random.default_rng(2)) is f.quad
+
+
+def test_a_doubted_shoulder_alone_on_the_face_outline_is_kept_where_the_camera_believes_it():
+    """A shoulder line too few of whose profiles saw an edge on it (the handle's face edge as
+    light as its wall on one side) is tried alone on the face outline, as ``find_corners`` does:
+    kept on a face outline whose shoulder is on the wall, not beside a right one."""
+    blank = seeded_blanks()["TRK-A"]
+    f = _Frontal(blank, table=60.0, face=190.0)
+    gray = np.zeros((1200, 1600), np.float32)
+    names = ac.CORNER_NAMES
+    true = dict(zip(names, map(tuple, f.quad), strict=True))
+    shoulder = np.array([1.0, 0.0, -f.x0])
+    on_wall = f.quad.copy()
+    on_wall[[0, 3], 0] += 20.0
+    face = dict(zip(names, map(tuple, on_wall), strict=True))
+    kept = ac._face_carried(gray, blank, face, face, {}, {"shoulder": shoulder})
+    assert max(np.hypot(*np.subtract(kept[n], true[n])) for n in names) < 1e-6
+    wrong = np.array([1.0, 0.0, -(f.x0 + 20.0)])
+    assert ac._face_carried(gray, blank, true, true, {}, {"shoulder": wrong}) is true
