@@ -55,6 +55,7 @@ from services.worker.vision import bladefind, camera_check, keymask
 from services.worker.vision import confidence as conf
 from services.worker.vision import refine as rf
 from services.worker.vision.edges import (
+    apply_h,
     find_edges,
     fit_line,
     gradient_profiles,
@@ -323,11 +324,12 @@ CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upp
 
 
 def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.BladeModel, ratio: float, rng,
-                  names: tuple[str, ...], reach: float, faint: tuple[str, ...] = ()) -> tuple[np.ndarray, float]:
+                  names: tuple[str, ...], reach: float, faint: tuple[str, ...] = (),
+                  extra: dict | None = None) -> tuple[np.ndarray, float]:
     """Of ``quad`` (camera cost ``cost``) and the outlines made by replacing one of its lines
     ``names`` with a straight edge of the photo within ``reach`` px of it (for the lines
-    ``faint`` also the edges only the summed profiles show), the one a centred camera fits
-    best: (outline, camera cost)."""
+    ``faint`` also the edges only the summed profiles show; ``extra``: more candidate lines by
+    name), the one a centred camera fits best: (outline, camera cost)."""
     size = (gray.shape[1], gray.shape[0])
     best_cost = cost
     w = float(np.hypot(*(quad[3] - quad[0])))
@@ -340,6 +342,7 @@ def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.
         cands = [f.abc for f in found if f.inliers >= CAMERA_SUPPORT * n]
         if name in faint:
             cands += _faint_edges(gray, a, b, reach, ENDS_FAINT)
+        cands += (extra or {}).get(name, [])
         outlines = []
         for abc in cands:
             trial = dict(lines, **{name: abc})
@@ -371,7 +374,7 @@ def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel
     return new if new_cost <= CAMERA_OK else quad
 
 
-def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ratio: float, rng) -> np.ndarray:
+def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: _Blade, ratio: float, rng) -> np.ndarray:
     """A tip or shoulder a few % of the length off (a groove's end, a handle's wall's far edge)
     leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
     right outline does not show: where it does, try the straight edges just beside the ends and
@@ -380,8 +383,30 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel, ra
     if cost <= ENDS_COST:
         return quad
     ln = float(np.hypot(*(quad[1] - quad[0])))
-    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln, faint=("tip",))
+    inside = _shoulder_inside_wall(quad, m.blank, gray.shape)
+    extra = {} if inside is None else {"shoulder": [inside]}
+    new, new_cost = _camera_lines(gray, quad, cost, m, ratio, rng, ("tip", "shoulder"), ENDS_REACH * ln, faint=("tip",),
+                                  extra=extra)
     return new if new_cost <= ENDS_GAIN * cost else quad
+
+
+def _shoulder_inside_wall(quad: np.ndarray, blank: BlankSpec, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The outline's shoulder line moved onto the handle's face, were it on the far edge of the
+    handle's wall the outline's camera predicts (a x + b y + c = 0; None where no wall shows).
+
+    A camera over the blade sees the wall below the handle's proud edges even at no tilt; where
+    the face edge beside it is as light as the wall, only the far edge is an edge on that side,
+    and no line through the photo's edges is the face's."""
+    H = homography(rf.blade_frame(blank), quad)
+    base, nrm, _ = rf.line_profiles(blank, "shoulder", 1.0)
+    if len(base) == 0:
+        return None
+    # mm towards the tip (the profiles' normal): where the wall's far edge shows beside the face
+    wall = float(np.mean(wall_offsets(H, (shape[1], shape[0]), blank.thickness, base, np.tile(nrm, (len(base), 1)))))
+    if -rf.FACE_SIDE["shoulder"] * wall * rf.px_per_mm(H, blank) < WALL_MIN_PX:
+        return None
+    p, q = apply_h(H, np.array([[-wall, 0.0], [-wall, blank.width]]))
+    return _line_through({"O": p, "Q": q}, "shoulder")
 
 
 def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndarray, float] | None:
@@ -494,7 +519,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng,
     silhouette ``corners``, reaches just over the predicted wall (``refine``'s tracer keeps the
     face's edge, not the wall's far one), so it cannot walk on inwards to edges inside the face.
     The camera (hence the wall) comes from ``camera_from`` (a better face outline) if given.
-    (corners, the face lines fitted well: a x + b y + c = 0 by name).
+    (corners, the face lines fitted well, those fitted but too few of whose profiles saw an edge
+    on them: a x + b y + c = 0 by name).
     """
     cur = {k: np.asarray(v, float) for k, v in corners.items()}
     size = (gray.shape[1], gray.shape[0])
@@ -521,7 +547,8 @@ def _face_pass(gray: np.ndarray, blank: BlankSpec, corners: dict, rng,
             fits[name] = _tip_face(gray, cur, fits[name], wall_px, reach, rng)
         moved[name] = True
     good = {n: f.abc for n, f in fits.items() if moved[n] and f is not None and f.ok}
-    return _face_outline(cur, good, blank.width * ppm), good
+    unsure = {n: f.abc for n, f in fits.items() if moved[n] and f is not None and not f.ok}
+    return _face_outline(cur, good, blank.width * ppm), good, unsure
 
 
 def _face_outline(corners: dict, lines: dict, width_px: float) -> dict:
@@ -642,16 +669,23 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
     if refine:
         sil = _scale_corners(coarse, 1.0, f_fine)
-        face, good = _face_pass(fine_gray, blank, sil, rng)
-        seen = dict(good)
+        face, good, unsure = _face_pass(fine_gray, blank, sil, rng)
+        seen, doubted = dict(good), dict(unsure)
         for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            nxt, good = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
+            nxt, good, unsure = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
             seen.update(good)
+            doubted.update(unsure)
             step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
             face = nxt
             if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
                 break
         face = _face_carried(fine_gray, blank, sil, face, good, seen)
+        # a line no pass fitted well, whose profiles too seldom saw an edge on it (a handle's
+        # face edge as light as its wall on one side), is only a candidate: each alone on the
+        # face outline, kept where the camera believes it as above
+        for name, line in doubted.items():
+            if name not in seen:
+                face = _face_carried(fine_gray, blank, face, face, {}, {name: line})
         # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
         # there, well inside the proposal's 3 px, and a person's or the pipeline's own
         # refinement (``improve_annotations`` refines the proposal on the full photo) follows
