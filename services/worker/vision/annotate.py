@@ -318,12 +318,13 @@ def improve_annotations(
             }
         if auto_curves and blank.cut is Cut.track:
             new_curves = _keep_track_order(new_curves, blank, cr.corners)
+        agree_px = _trace_agree_px(blank, cr.corners) if auto_curves else TRACE_AGREE_PX
         for name, model in (models if auto_curves else {}).items():
             a = report["auto"][name]
             if a["method"] == "trace":
                 d = _trace_disagreement(np.asarray(new_curves[name]), model, blank, cr.corners)
                 a["snap_vs_trace_px"] = d
-                if d > _trace_agree_px(blank, cr.corners):  # two measurements of the edge disagree: a person should look
+                if d > agree_px:  # two measurements of the edge disagree: a person should look
                     a["confidence"] = round(min(a["confidence"], conf.LOW / 2), 3)
                 continue
             new_curves[name], over = _prefer_code(np.asarray(new_curves[name]), model, blank, cr.corners)
