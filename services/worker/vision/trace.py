@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from services.worker.vision.edges import STEP_MONOTONE, apply_h
-from services.worker.vision.walls import wall_offsets
+from services.worker.vision.walls import PRIOR_FOCAL_FRAC, camera_from_homography, wall_offsets
 from shared.schemas.blank import BlankSpec
 
 SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
@@ -76,6 +76,36 @@ RIBBON_RISE = 1  # rows per column a path in the ribbon may rise against the tra
 # our check seeds (docs/vision.md, round 5).
 INNER_RATIO = 0.5
 WALL_ERR_FRAC = 0.5
+# A camera from four corners that implies less tilt than this has an ill-conditioned focal length (the
+# homography's perspective terms are within the corners' noise): on the development and validation
+# photos at 0 degrees it came out 0.8-4.8 times the truth (from 13 degrees, 0.8-1.2 times), and a
+# focal length four times too long predicts a quarter of the walls' parallax, so a groove wall 15 px
+# wide was traced on its far edge. Such a view is posed at the walls' prior focal length instead.
+NEAR_FRONTAL_DEG = 5.0
+
+
+def parallax(H: np.ndarray, size: tuple[int, int], depth: float, base: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``walls.wall_offsets`` (n,) mm, but for a nearly frontal view (``NEAR_FRONTAL_DEG``) with the
+    camera posed from ``H`` at the walls' prior focal length instead of the ill-conditioned one."""
+    K, R, t = camera_from_homography(H, size)
+    if np.degrees(np.arccos(min(1.0, abs(float(R[2, 2]))))) >= NEAR_FRONTAL_DEG:
+        return wall_offsets(H, size, depth, base, normal)
+    # the pose from H at focal length f (as walls.camera_from_homography, f fixed)
+    w, h = size
+    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    f = PRIOR_FOCAL_FRAC * w
+    M = np.diag([1 / f, 1 / f, 1.0]) @ np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, 1.0]]) @ H
+    lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
+    lam = -lam if M[2, 2] * lam < 0 else lam
+    r1, r2, t = lam * M[:, 0], lam * M[:, 1], lam * M[:, 2]
+    u, _, vt = np.linalg.svd(np.column_stack([r1, r2, np.cross(r1, r2)]))
+    R = u @ vt
+    if -(R.T @ t)[2] < 0:  # the camera sits on the face's side (+z)
+        R[:, 2] = -R[:, 2]
+    K = np.array([[f, 0, c[0]], [0, f, c[1]], [0, 0, 1.0]])
+    uvw = (np.column_stack([base, np.full(len(base), -depth)]) @ R.T + t) @ K.T
+    back = apply_h(np.linalg.inv(H), uvw[:, :2] / uvw[:, 2:3])
+    return np.einsum("ij,ij->i", back - base, normal)
 
 
 @dataclass
@@ -404,8 +434,8 @@ def edge_search(
     dxw, dyw = np.zeros(len(xc)), np.zeros(len(xc))
     for sel, depth in ((~beyond, wall_depth), (beyond, depth_beyond)):
         if sel.any():
-            dxw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
-            dyw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
+            dxw[sel] = parallax(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
+            dyw[sel] = parallax(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
     # No usable photo of a key is taken at more than ~60 degrees of tilt: a camera estimate that
     # implies more (a nearly frontal view's ill-conditioned focal length) is capped there.
     depths = np.where(beyond, depth_beyond if depth_beyond is not None else wall_depth, wall_depth)
