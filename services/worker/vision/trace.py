@@ -54,6 +54,11 @@ INNER_SNR = 5.0  # ... and how clear an edge there must be to count
 OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
 INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
 SLOPE_SMOOTH_MM = 0.3  # a traced curve's slope, for its walls, is averaged over this much x
+# The wall's far edge is credited within FAR_PX rows of where the camera puts it, but never within
+# FAR_GAP_ROWS of the path: a narrow predicted wall's window (a wall of 2 rows, +-2) held the path's own
+# crest, so any clear edge was credited twice and a wall's far edge (development TRK-A-s1000 at
+# 1600x1200, 4 px outside a faint face edge) outscored the face edge credited with it.
+FAR_PX, FAR_GAP_ROWS = 2, 2
 NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 # On the halved raster of a sharp photo a visible wall a few pixels wide merges with the face edge:
@@ -513,13 +518,16 @@ def edge_search(
             # strength), and it only confirms an edge the path is on: a path on the bare face, a
             # wall's width inside the one edge there is, gets nothing from it.
             far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
-            far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
             # mm along y where the wall's far edge lies, at the edge's slope: the path's step, or the
             # traced curve's own smoothed slope (``slope``, a second pass: a flank of slope 0.6
             # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
             wall = Dy - (m[:, 0] if slope is None else slope) * Dx
             visible = out * wall > WALL_MIN_PX / ppm
-            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int), rs), 0.0)
+            # within FAR_PX rows of where it is expected, but never nearer than FAR_GAP_ROWS (the path's own crest)
+            ws = np.round(wall / d).astype(int)
+            lo_far = np.where(out > 0, np.maximum(ws - FAR_PX, FAR_GAP_ROWS), ws - FAR_PX)
+            hi_far = np.where(out > 0, ws + FAR_PX, np.minimum(ws + FAR_PX, -FAR_GAP_ROWS))
+            bonus = WALL_BONUS * np.where(visible[:, None], _window_max(far, lo_far, hi_far, rs), 0.0)
             shadowed = None
             if slope is not None and (near is not None or inner_rule):
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
@@ -542,6 +550,27 @@ def edge_search(
     # the blade's straight outer edges, except the one this curve is cut into
     outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
     return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline, build)
+
+
+def _window_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: slice) -> np.ndarray:
+    """(C, len(rows)): for each raster point (c, r), r in ``rows``, the largest of a[c, r + lo[c]]
+    .. a[c, r + hi[c]] (0 beyond the raster, and where lo > hi); lo, hi (C,) int row offsets."""
+    C, R = a.shape
+    out = np.zeros((C, rows.stop - rows.start), np.float32)
+    for l, h in {(int(u), int(v)) for u, v in zip(lo, hi, strict=True) if u <= v}:
+        cols = np.flatnonzero((lo == l) & (hi == h))
+        src = a[cols]
+        shifted = np.zeros_like(src)  # shifted[:, r] = src[:, r + l]
+        if 0 <= l < R:
+            shifted[:, :R - l] = src[:, l:]
+        elif 0 < -l < R:
+            shifted[:, -l:] = src[:, :R + l]
+        # rows r .. r + n - 1 of the shifted raster: a running max (one dilation, anchored at its start)
+        n = h - l + 1
+        run = cv2.dilate(shifted, np.ones((1, n), np.uint8), anchor=(0, 0),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        out[cols] = run[:, rows.start:rows.stop]
+    return out
 
 
 def _inner_copy(a: np.ndarray, crest: np.ndarray, noise: float, lo_j: np.ndarray, hi_j: np.ndarray,
