@@ -557,19 +557,16 @@ def _window_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: slice) -> n
     .. a[c, r + hi[c]] (0 beyond the raster, and where lo > hi); lo, hi (C,) int row offsets."""
     C, R = a.shape
     out = np.zeros((C, rows.stop - rows.start), np.float32)
+    pad = int(max(np.max(np.abs(lo), initial=0), np.max(np.abs(hi), initial=0)))
+    padded = np.pad(np.asarray(a, np.float32), ((0, 0), (pad, pad)))
+    r = np.arange(rows.start, rows.stop)
     for l, h in {(int(u), int(v)) for u, v in zip(lo, hi, strict=True) if u <= v}:
         cols = np.flatnonzero((lo == l) & (hi == h))
-        src = a[cols]
-        shifted = np.zeros_like(src)  # shifted[:, r] = src[:, r + l]
-        if 0 <= l < R:
-            shifted[:, :R - l] = src[:, l:]
-        elif 0 < -l < R:
-            shifted[:, -l:] = src[:, :R + l]
-        # rows r .. r + n - 1 of the shifted raster: a running max (one dilation, anchored at its start)
+        # a running max over rows q .. q + n - 1 of the padded raster (one dilation, anchored at its start)
         n = h - l + 1
-        run = cv2.dilate(shifted, np.ones((1, n), np.uint8), anchor=(0, 0),
+        run = cv2.dilate(padded[cols], np.ones((1, n), np.uint8), anchor=(0, 0),
                          borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        out[cols] = run[:, rows.start:rows.stop]
+        out[cols] = run[:, r + pad + l]
     return out
 
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-from services.worker.vision.trace import INNER_RATIO, INNER_SNR, _inner_copy
+from services.worker.vision.edges import apply_h
+from services.worker.vision.trace import INNER_RATIO, INNER_SNR, _inner_copy, _window_max, parallax
+from services.worker.vision.walls import PRIOR_FOCAL_FRAC, camera_from_homography, wall_offsets
 
 
 def _inner_copy_by_definition(a, crest, noise, lo_j, hi_j, inward, rows):
@@ -34,3 +37,49 @@ def test_the_inner_edge_search_is_the_strongest_clear_edge_lo_to_hi_rows_inside(
         rows = slice(int(rng.integers(0, R // 2 + 1)), int(rng.integers(R // 2 + 1, R + 1)))
         np.testing.assert_array_equal(_inner_copy(a, crest, 1.0, lo, hi, inward, rows),
                                       _inner_copy_by_definition(a, crest, 1.0, lo, hi, inward, rows))
+
+
+def _window_max_by_definition(a, lo, hi, rows):
+    C, R = a.shape
+    out = np.zeros((C, rows.stop - rows.start), np.float32)
+    for c in range(C):
+        for i, r in enumerate(range(rows.start, rows.stop)):
+            vals = [a[c, r + s] for s in range(lo[c], hi[c] + 1) if 0 <= r + s < R]
+            out[c, i] = max(vals, default=0.0)
+    return out
+
+
+def test_the_far_edges_window_is_the_largest_value_lo_to_hi_rows_off():
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        C, R = int(rng.integers(1, 12)), int(rng.integers(3, 30))
+        a = rng.exponential(3.0, (C, R)).astype(np.float32)
+        lo = rng.integers(-12, 12, C)
+        hi = lo + rng.integers(-1, 8, C)
+        rows = slice(int(rng.integers(0, R // 2 + 1)), int(rng.integers(R // 2 + 1, R + 1)))
+        np.testing.assert_array_equal(_window_max(a, lo, hi, rows), _window_max_by_definition(a, lo, hi, rows))
+
+
+def test_a_nearly_frontal_cameras_walls_do_not_rest_on_its_ill_conditioned_focal_length():
+    # a frontal camera at the prior focal length, the key off the optical axis: its corners with
+    # 0.2 px of noise give a homography whose own focal length can come out several times too long
+    w, h = 4000, 3000
+    f = PRIOR_FOCAL_FRAC * w
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    R = np.diag([1.0, -1.0, -1.0])
+    T = np.array([8.0, -6.0, 80.0])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], T])
+    mm = np.array([[0, 0], [30, 0], [30, 8.6], [0, 8.6]], float)
+    base = np.column_stack([np.linspace(0, 30, 7), np.full(7, 4.0)])
+    nrm = np.tile([0.0, 1.0], (7, 1))
+    uvw = (np.column_stack([base, np.full(7, -1.2)]) @ R.T + T) @ K.T
+    true = np.einsum("ij,ij->i", apply_h(np.linalg.inv(H), uvw[:, :2] / uvw[:, 2:3]) - base, nrm)
+    ill = 0
+    for seed in range(200):
+        noisy = apply_h(H, mm) + np.random.default_rng(seed).normal(0, 0.2, (4, 2))
+        Hn = cv2.getPerspectiveTransform(mm.astype(np.float32), noisy.astype(np.float32))
+        if abs(camera_from_homography(Hn, (w, h))[0][0, 0] / f - 1) > 0.5:
+            ill += 1
+            assert np.abs(wall_offsets(Hn, (w, h), 1.2, base, nrm) - true).max() > 0.08  # half the parallax lost
+        assert np.abs(parallax(Hn, (w, h), 1.2, base, nrm) - true).max() < 0.05  # of 0.15 mm
+    assert ill >= 3
