@@ -19,9 +19,8 @@ import numpy as np
 from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
 from services.worker.vision.edges import find_edges, homography
 from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
-from services.worker.vision.trace import MAX_TRACE_PPM, WARDING_PX, edge_search, warding_lines
+from services.worker.vision.trace import MAX_TRACE_PPM, WARDING_PX, edge_search, parallax, warding_lines
 from services.worker.vision.trace import SUPPORT_CAP as TRACE_CAP
-from services.worker.vision.walls import wall_offsets
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
 
@@ -42,7 +41,7 @@ def _support(gray, H, size, blank, x, y, face, ppm, noise) -> tuple[np.ndarray, 
     nrm = _model_normals(x, y)
     hits = find_edges(gray, H, base, nrm, SEARCH_PX / ppm, 0.5 / ppm, k=3, noise=noise, step_ratio=3.0)
     st = hits.strength.copy()
-    wall = wall_offsets(H, size, blank.thickness, base, nrm)
+    wall = parallax(H, size, blank.thickness, base, nrm)
     out_wall = -face * wall
     out_cand = -face * np.nan_to_num(hits.offset)
     st[(out_wall[:, None] > 1.5 / ppm) & (out_cand > 0.5 * out_wall[:, None])] = 0.0
