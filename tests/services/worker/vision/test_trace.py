@@ -5,9 +5,22 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+import services.worker.vision.trace as trace
+from services.worker.vision.autocurves import curve_band
 from services.worker.vision.edges import apply_h
-from services.worker.vision.trace import INNER_RATIO, INNER_SNR, _inner_copy, _window_max, parallax
+from services.worker.vision.refine import face_side
+from services.worker.vision.trace import (
+    INNER_RATIO,
+    INNER_SNR,
+    SUPPORT_CAP,
+    WALL_MIN_PX,
+    _inner_copy,
+    _window_max,
+    edge_search,
+    parallax,
+)
 from services.worker.vision.walls import PRIOR_FOCAL_FRAC, camera_from_homography, wall_offsets
+from tests.services.worker.reconstruct.conftest import seeded_blanks
 
 
 def _inner_copy_by_definition(a, crest, noise, lo_j, hi_j, inward, rows):
@@ -83,3 +96,31 @@ def test_a_nearly_frontal_cameras_walls_do_not_rest_on_its_ill_conditioned_focal
             assert np.abs(wall_offsets(Hn, (w, h), 1.2, base, nrm) - true).max() > 0.08  # half the parallax lost
         assert np.abs(parallax(Hn, (w, h), 1.2, base, nrm) - true).max() < 0.05  # of 0.15 mm
     assert ill >= 3
+
+
+def test_a_lone_edge_is_not_credited_as_its_own_walls_far_edge(monkeypatch):
+    # a double edge's upper edge, one step and no wall drawn, seen 4 degrees off frontal: the wall
+    # predicted under it is under 2 rows wide, and the far edge's window must not hold the edge itself
+    b = seeded_blanks()["DBL-A"]
+    w, h, f = 1600, 1200, 1500.0
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    a = np.radians(4.0)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]) @ np.diag([1.0, -1.0, -1.0])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], [-15.0, 4.0, 75.0]])
+    ys, xs = np.mgrid[0:h, 0:w]
+    mm = apply_h(np.linalg.inv(H), np.column_stack([xs.ravel(), ys.ravel()]).astype(float)).reshape(h, w, 2)
+    face = (mm[..., 0] > -3) & (mm[..., 0] < b.length) & (mm[..., 1] > 0) & (mm[..., 1] < 6.0)
+    img = cv2.GaussianBlur(np.where(face, 150.0, 60.0).astype(np.float32), (0, 0), 1.0)
+    img += np.random.default_rng(0).normal(0, 2, img.shape).astype(np.float32)
+    ppm = float(np.hypot(*(apply_h(H, np.array([[1.0, 3.0]])) - apply_h(H, np.array([[0.0, 3.0]])))[0]))
+
+    def best_flat_support():
+        es = edge_search(img, H, ppm, b, curve_band(b, "upper"), face_side(b, "upper"), b.thickness)
+        c, k = len(es.raster.x) // 2, len(es.shifts) // 2
+        wall_rows = es.out * es.wall[c, 1] / (es.raster.y[1] - es.raster.y[0])
+        assert WALL_MIN_PX < wall_rows < 2.0  # visible (photo px = raster rows here), and narrow
+        return float(es.S[1.0][k, c].max())
+
+    assert best_flat_support() <= SUPPORT_CAP + 1e-6
+    monkeypatch.setattr(trace, "FAR_GAP_ROWS", 0)  # the window reaching the path: the edge counted twice
+    assert best_flat_support() > 1.5 * SUPPORT_CAP
