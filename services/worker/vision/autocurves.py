@@ -19,7 +19,13 @@ import numpy as np
 from services.worker.bitting.snap import cut_centres, cut_profile, flank_slope
 from services.worker.vision.edges import find_edges, homography
 from services.worker.vision.refine import blade_frame, corners_array, face_side, px_per_mm
-from services.worker.vision.trace import MAX_TRACE_PPM, WARDING_PX, edge_search, parallax, warding_lines
+from services.worker.vision.trace import (
+    MAX_TRACE_PPM,
+    WARDING_PX,
+    edge_search,
+    parallax,
+    warding_lines,
+)
 from services.worker.vision.trace import SUPPORT_CAP as TRACE_CAP
 from shared.errors import UserError
 from shared.schemas.blank import BlankSpec, Cut
