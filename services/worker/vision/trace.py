@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from services.worker.vision.edges import STEP_MONOTONE, apply_h
-from services.worker.vision.walls import wall_offsets
+from services.worker.vision.walls import PRIOR_FOCAL_FRAC, camera_from_homography, wall_offsets
 from shared.schemas.blank import BlankSpec
 
 SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
@@ -54,6 +54,11 @@ INNER_SNR = 5.0  # ... and how clear an edge there must be to count
 OUTLINE_CLEAR_PX = 3.0  # raster px from the blade's outer edges where no inner edge is looked for
 INNER_WALL_TOL = 0.3  # ... or about one predicted wall's width inside (its share of error), where wider
 SLOPE_SMOOTH_MM = 0.3  # a traced curve's slope, for its walls, is averaged over this much x
+# The wall's far edge is credited within FAR_PX rows of where the camera puts it, but never within
+# FAR_GAP_ROWS of the path: a narrow predicted wall's window (a wall of 2 rows, +-2) held the path's own
+# crest, so any clear edge was credited twice and a wall's far edge (development TRK-A-s1000 at
+# 1600x1200, 4 px outside a faint face edge) outscored the face edge credited with it.
+FAR_PX, FAR_GAP_ROWS = 2, 2
 NEAR_MIN_SNR = 2.5  # a path's own edge at least this clear is confirmed by the wall's far edge
 MARGIN_AWAY_PX = 2.5  # an alternative path counts as different where it is this far from the best
 # On the halved raster of a sharp photo a visible wall a few pixels wide merges with the face edge:
@@ -76,6 +81,36 @@ RIBBON_RISE = 1  # rows per column a path in the ribbon may rise against the tra
 # our check seeds (docs/vision.md, round 5).
 INNER_RATIO = 0.5
 WALL_ERR_FRAC = 0.5
+# A camera from four corners that implies less tilt than this has an ill-conditioned focal length (the
+# homography's perspective terms are within the corners' noise): on the development and validation
+# photos at 0 degrees it came out 0.8-4.8 times the truth (from 13 degrees, 0.8-1.2 times), and a
+# focal length four times too long predicts a quarter of the walls' parallax, so a groove wall 15 px
+# wide was traced on its far edge. Such a view is posed at the walls' prior focal length instead.
+NEAR_FRONTAL_DEG = 5.0
+
+
+def parallax(H: np.ndarray, size: tuple[int, int], depth: float, base: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``walls.wall_offsets`` (n,) mm, but for a nearly frontal view (``NEAR_FRONTAL_DEG``) with the
+    camera posed from ``H`` at the walls' prior focal length instead of the ill-conditioned one."""
+    K, R, t = camera_from_homography(H, size)
+    if np.degrees(np.arccos(min(1.0, abs(float(R[2, 2]))))) >= NEAR_FRONTAL_DEG:
+        return wall_offsets(H, size, depth, base, normal)
+    # the pose from H at focal length f (as walls.camera_from_homography, f fixed)
+    w, h = size
+    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    f = PRIOR_FOCAL_FRAC * w
+    M = np.diag([1 / f, 1 / f, 1.0]) @ np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, 1.0]]) @ H
+    lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
+    lam = -lam if M[2, 2] * lam < 0 else lam
+    r1, r2, t = lam * M[:, 0], lam * M[:, 1], lam * M[:, 2]
+    u, _, vt = np.linalg.svd(np.column_stack([r1, r2, np.cross(r1, r2)]))
+    R = u @ vt
+    if -(R.T @ t)[2] < 0:  # the camera sits on the face's side (+z)
+        R[:, 2] = -R[:, 2]
+    K = np.array([[f, 0, c[0]], [0, f, c[1]], [0, 0, 1.0]])
+    uvw = (np.column_stack([base, np.full(len(base), -depth)]) @ R.T + t) @ K.T
+    back = apply_h(np.linalg.inv(H), uvw[:, :2] / uvw[:, 2:3])
+    return np.einsum("ij,ij->i", back - base, normal)
 
 
 @dataclass
@@ -404,8 +439,8 @@ def edge_search(
     dxw, dyw = np.zeros(len(xc)), np.zeros(len(xc))
     for sel, depth in ((~beyond, wall_depth), (beyond, depth_beyond)):
         if sel.any():
-            dxw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
-            dyw[sel] = wall_offsets(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
+            dxw[sel] = parallax(H, size, depth, mid[sel], np.tile([1.0, 0.0], (int(sel.sum()), 1)))
+            dyw[sel] = parallax(H, size, depth, mid[sel], np.tile([0.0, 1.0], (int(sel.sum()), 1)))
     # No usable photo of a key is taken at more than ~60 degrees of tilt: a camera estimate that
     # implies more (a nearly frontal view's ill-conditioned focal length) is capped there.
     depths = np.where(beyond, depth_beyond if depth_beyond is not None else wall_depth, wall_depth)
@@ -483,13 +518,16 @@ def edge_search(
             # strength), and it only confirms an edge the path is on: a path on the bare face, a
             # wall's width inside the one edge there is, gets nothing from it.
             far = np.where(crest & ras.step, np.minimum(a / ras.noise, SUPPORT_CAP), 0.0).astype(np.float32)
-            far = cv2.dilate(far, np.ones((1, 5), np.uint8))  # within 2 rows of where it is expected
             # mm along y where the wall's far edge lies, at the edge's slope: the path's step, or the
             # traced curve's own smoothed slope (``slope``, a second pass: a flank of slope 0.6
             # is steps of 0 and 1, at which the wall would be hidden, then twice as wide as it is)
             wall = Dy - (m[:, 0] if slope is None else slope) * Dx
             visible = out * wall > WALL_MIN_PX / ppm
-            bonus = WALL_BONUS * np.where(visible[:, None], _shift_rows(far, np.round(wall / d).astype(int), rs), 0.0)
+            # within FAR_PX rows of where it is expected, but never nearer than FAR_GAP_ROWS (the path's own crest)
+            ws = np.round(wall / d).astype(int)
+            lo_far = np.where(out > 0, np.maximum(ws - FAR_PX, FAR_GAP_ROWS), ws - FAR_PX)
+            hi_far = np.where(out > 0, ws + FAR_PX, np.minimum(ws + FAR_PX, -FAR_GAP_ROWS))
+            bonus = WALL_BONUS * np.where(visible[:, None], _window_max(far, lo_far, hi_far, rs), 0.0)
             shadowed = None
             if slope is not None and (near is not None or inner_rule):
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
@@ -512,6 +550,24 @@ def edge_search(
     # the blade's straight outer edges, except the one this curve is cut into
     outline = tuple(yo for yo in (0.0, blank.width) if not band[0] <= yo <= band[1])
     return EdgeSearch(ras, shifts, S, np.column_stack([Dx, Dy]), out, split, A, outline, build)
+
+
+def _window_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: slice) -> np.ndarray:
+    """(C, len(rows)): for each raster point (c, r), r in ``rows``, the largest of a[c, r + lo[c]]
+    .. a[c, r + hi[c]] (0 beyond the raster, and where lo > hi); lo, hi (C,) int row offsets."""
+    C, R = a.shape
+    out = np.zeros((C, rows.stop - rows.start), np.float32)
+    pad = int(max(np.max(np.abs(lo), initial=0), np.max(np.abs(hi), initial=0)))
+    padded = np.pad(np.asarray(a, np.float32), ((0, 0), (pad, pad)))
+    r = np.arange(rows.start, rows.stop)
+    for l, h in {(int(u), int(v)) for u, v in zip(lo, hi, strict=True) if u <= v}:
+        cols = np.flatnonzero((lo == l) & (hi == h))
+        # a running max over rows q .. q + n - 1 of the padded raster (one dilation, anchored at its start)
+        n = h - l + 1
+        run = cv2.dilate(padded[cols], np.ones((1, n), np.uint8), anchor=(0, 0),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        out[cols] = run[:, r + pad + l]
+    return out
 
 
 def _inner_copy(a: np.ndarray, crest: np.ndarray, noise: float, lo_j: np.ndarray, hi_j: np.ndarray,
