@@ -1,0 +1,40 @@
+"""walls.py: the wall's far edge and the camera fit, on a homography made by a known camera."""
+
+import numpy as np
+import pytest
+
+from services.worker.vision.edges import apply_h
+from services.worker.vision.walls import back_copy, fit_pose, wall_offsets
+
+SIZE = (1600, 1200)
+
+
+def _camera(tilt_deg: float):
+    """K, R, t of a camera tilted about the x axis over a 30 x 9 mm face, and its face homography."""
+    f = 1400.0
+    K = np.array([[f, 0, (SIZE[0] - 1) / 2], [0, f, (SIZE[1] - 1) / 2], [0, 0, 1.0]])
+    a = np.radians(tilt_deg)
+    R = np.array([[1, 0, 0], [0, -np.cos(a), np.sin(a)], [0, -np.sin(a), -np.cos(a)]])
+    t = np.array([-15.0, 4.5, 80.0])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], t])
+    return K, R, t, H / H[2, 2]
+
+
+def test_back_copy_is_the_point_below_the_face_seen_by_the_camera_and_agrees_with_wall_offsets():
+    K, R, t, H = _camera(25.0)
+    base = np.array([[5.0, 0.0], [20.0, 9.0]])
+    back = back_copy(H, SIZE, 2.0, base)
+    cam = np.column_stack([base, np.full(2, -2.0)]) @ R.T + t
+    px = cam @ K.T
+    expected = apply_h(np.linalg.inv(H), px[:, :2] / px[:, 2:3])
+    assert back == pytest.approx(expected, abs=0.02)  # the camera is recovered from H up to its noise
+    normal = np.array([[0.0, -1.0], [0.0, 1.0]])
+    assert wall_offsets(H, SIZE, 2.0, base, normal) == pytest.approx(np.einsum("ij,ij->i", back - base, normal), abs=1e-9)
+
+
+def test_fit_pose_reproduces_a_cameras_rectangle_from_its_corners():
+    _, _, _, H = _camera(25.0)
+    model = np.array([[0.0, 0.0], [30.0, 0.0], [30.0, 9.0], [0.0, 9.0]])
+    corners = apply_h(H, model)
+    uv = fit_pose(model, H, SIZE, lambda p: ((p - corners) / 0.1).ravel())
+    assert uv is not None and np.abs(uv - corners).max() < 0.01
