@@ -92,25 +92,10 @@ NEAR_FRONTAL_DEG = 5.0
 def parallax(H: np.ndarray, size: tuple[int, int], depth: float, base: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """``walls.wall_offsets`` (n,) mm, but for a nearly frontal view (``NEAR_FRONTAL_DEG``) with the
     camera posed from ``H`` at the walls' prior focal length instead of the ill-conditioned one."""
-    K, R, t = camera_from_homography(H, size)
+    _, R, _ = camera_from_homography(H, size)
     if np.degrees(np.arccos(min(1.0, abs(float(R[2, 2]))))) >= NEAR_FRONTAL_DEG:
         return wall_offsets(H, size, depth, base, normal)
-    # the pose from H at focal length f (as walls.camera_from_homography, f fixed)
-    w, h = size
-    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-    f = PRIOR_FOCAL_FRAC * w
-    M = np.diag([1 / f, 1 / f, 1.0]) @ np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, 1.0]]) @ H
-    lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
-    lam = -lam if M[2, 2] * lam < 0 else lam
-    r1, r2, t = lam * M[:, 0], lam * M[:, 1], lam * M[:, 2]
-    u, _, vt = np.linalg.svd(np.column_stack([r1, r2, np.cross(r1, r2)]))
-    R = u @ vt
-    if -(R.T @ t)[2] < 0:  # the camera sits on the face's side (+z)
-        R[:, 2] = -R[:, 2]
-    K = np.array([[f, 0, c[0]], [0, f, c[1]], [0, 0, 1.0]])
-    uvw = (np.column_stack([base, np.full(len(base), -depth)]) @ R.T + t) @ K.T
-    back = apply_h(np.linalg.inv(H), uvw[:, :2] / uvw[:, 2:3])
-    return np.einsum("ij,ij->i", back - base, normal)
+    return wall_offsets(H, size, depth, base, normal, focal=PRIOR_FOCAL_FRAC * size[0])
 
 
 @dataclass

@@ -22,25 +22,17 @@ FOCAL_LOG_SIGMA = np.log(3.0)  # ... and its focal length is within about 3x of 
 PRINCIPAL_SIGMA_FRAC = 0.01  # the principal point's spread about the centre, of the image width (phones' lenses: within ~1 %)
 
 
-def camera_from_homography(H: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(K (3,3), R (3,3), T (3,)) with ``px ~ K (R [x, y, 0] + T)`` for face-plane mm (x, y)."""
+def camera_from_homography(
+    H: np.ndarray, size: tuple[int, int], focal: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K (3,3), R (3,3), T (3,)) with ``px ~ K (R [x, y, 0] + T)`` for face-plane mm (x, y).
+
+    ``focal`` (px) poses the camera at that focal length instead of the one ``H`` implies (for a
+    nearly frontal view, where that one is ill-conditioned)."""
     w, h = size
     c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     Hc = np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, 1.0]]) @ H
-    a1, b1, c1 = Hc[:, 0]
-    a2, b2, c2 = Hc[:, 1]
-    cands = []
-    d1 = c1 * c2
-    if abs(d1) > 1e-12:
-        cands.append((abs(d1), -(a1 * a2 + b1 * b2) / d1))
-    d2 = c1 * c1 - c2 * c2
-    if abs(d2) > 1e-12:
-        cands.append((abs(d2), -(a1 * a1 + b1 * b1 - a2 * a2 - b2 * b2) / d2))
-    f = PRIOR_FOCAL_FRAC * w
-    for _, f2 in sorted(cands, reverse=True):
-        if f2 > 0 and 0.4 * w <= np.sqrt(f2) <= 4.0 * w:
-            f = float(np.sqrt(f2))
-            break
+    f = _implied_focal(Hc, w) if focal is None else float(focal)
     Kc = np.diag([f, f, 1.0])
     M = np.linalg.inv(Kc) @ Hc
     lam = 2.0 / (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
@@ -56,6 +48,24 @@ def camera_from_homography(H: np.ndarray, size: tuple[int, int]) -> tuple[np.nda
     return K, R, t
 
 
+def _implied_focal(Hc: np.ndarray, w: int) -> float:
+    """The focal length (px) that makes the columns of ``K⁻¹ Hc`` orthogonal and alike (``Hc``: the
+    homography about the image's centre), or a phone's where neither condition is usable."""
+    a1, b1, c1 = Hc[:, 0]
+    a2, b2, c2 = Hc[:, 1]
+    cands = []
+    d1 = c1 * c2
+    if abs(d1) > 1e-12:
+        cands.append((abs(d1), -(a1 * a2 + b1 * b2) / d1))
+    d2 = c1 * c1 - c2 * c2
+    if abs(d2) > 1e-12:
+        cands.append((abs(d2), -(a1 * a1 + b1 * b1 - a2 * a2 - b2 * b2) / d2))
+    for _, f2 in sorted(cands, reverse=True):
+        if f2 > 0 and 0.4 * w <= np.sqrt(f2) <= 4.0 * w:
+            return float(np.sqrt(f2))
+    return PRIOR_FOCAL_FRAC * w
+
+
 def back_copy(H: np.ndarray, size: tuple[int, int], thickness: float, base: np.ndarray) -> np.ndarray:
     """(n, 2) face-plane mm where the photo shows the points ``base`` (n, 2) mm copied
     ``thickness`` below the face (a wall's far edge)."""
@@ -66,16 +76,17 @@ def back_copy(H: np.ndarray, size: tuple[int, int], thickness: float, base: np.n
 
 
 def wall_offsets(
-    H: np.ndarray, size: tuple[int, int], thickness: float, base: np.ndarray, normal: np.ndarray
+    H: np.ndarray, size: tuple[int, int], thickness: float, base: np.ndarray, normal: np.ndarray,
+    focal: float | None = None,
 ) -> np.ndarray:
     """(n,) mm along each profile's normal: where the wall below the face edge at ``base`` ends.
 
     ``base``/``normal`` (n, 2) face-plane mm. The back copy of each point (``thickness`` below)
     is projected into the photo and mapped back onto the face plane; its offset along the
     normal is where the wall's far edge appears (0 where the wall is hidden behind the face is
-    not distinguished: the sign tells the side).
+    not distinguished: the sign tells the side). ``focal`` as for ``camera_from_homography``.
     """
-    K, R, t = camera_from_homography(H, size)
+    K, R, t = camera_from_homography(H, size, focal)
     pts = np.column_stack([base, np.full(len(base), -thickness)])
     cam = pts @ R.T + t
     uvw = cam @ K.T

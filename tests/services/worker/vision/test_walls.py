@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from services.worker.vision.edges import apply_h
-from services.worker.vision.walls import back_copy, fit_pose, wall_offsets
+from services.worker.vision.walls import back_copy, camera_from_homography, fit_pose, wall_offsets
 
 SIZE = (1600, 1200)
 
@@ -38,3 +38,16 @@ def test_fit_pose_reproduces_a_cameras_rectangle_from_its_corners():
     corners = apply_h(H, model)
     uv = fit_pose(model, H, SIZE, lambda p: ((p - corners) / 0.1).ravel())
     assert uv is not None and np.abs(uv - corners).max() < 0.01
+
+
+def test_a_given_focal_length_poses_the_camera_exactly_where_the_implied_one_is_not_asked():
+    K, R, t, H = _camera(3.0)  # nearly frontal: the focal length H implies is ill-conditioned
+    Kf, Rf, tf = camera_from_homography(H, SIZE, focal=K[0, 0])
+    assert Kf == pytest.approx(K)
+    base = np.array([[5.0, 0.0], [20.0, 9.0]])
+    cam = np.column_stack([base, np.full(2, -2.0)]) @ R.T + t
+    px = cam @ K.T
+    expected = apply_h(np.linalg.inv(H), px[:, :2] / px[:, 2:3])
+    normal = np.array([[0.0, -1.0], [0.0, 1.0]])
+    got = wall_offsets(H, SIZE, 2.0, base, normal, focal=K[0, 0])
+    assert got == pytest.approx(np.einsum("ij,ij->i", expected - base, normal), abs=1e-6)
