@@ -567,20 +567,31 @@ def _face_outline(corners: dict, lines: dict, width_px: float) -> dict:
     return {k: (float(v[0]), float(v[1])) for k, v in nxt.items()}
 
 
+def _face_with(sil: dict, lines: dict, blank: BlankSpec) -> dict:
+    """The outline ``sil`` with its corners moved onto the face ``lines`` (a x + b y + c = 0 by
+    name; ``_face_outline``, with the blade's width from ``sil``'s own camera)."""
+    H = homography(rf.blade_frame(blank), rf.corners_array(sil))
+    return _face_outline(sil, lines, blank.width * rf.px_per_mm(H, blank))
+
+
+def _camera_prefers(gray: np.ndarray, blank: BlankSpec, face: dict, other: dict) -> dict:
+    """``other`` where it cuts the centred camera's cost of ``face`` to ``ENDS_GAIN`` (the end
+    repair's rule), else ``face``: a candidate must clearly beat what the passes found."""
+    costs = camera_check.camera_costs(np.array([rf.corners_array(face), rf.corners_array(other)]),
+                                      (gray.shape[1], gray.shape[0]), blank.length / blank.width)
+    return other if costs[1] <= ENDS_GAIN * costs[0] else face
+
+
 def _face_carried(gray: np.ndarray, blank: BlankSpec, sil: dict, face: dict, last: dict, seen: dict) -> dict:
-    """The last face pass's outline ``face`` (its well-fitted lines ``last``), or the one that also
-    keeps the face lines only an earlier pass fitted (``seen``: the latest of each), whichever
-    the camera believes: each pass's camera is another rough guess, and one that sees no wall
-    beside a line leaves it on the silhouette, where an earlier camera saw the wall and the line
-    found the face edge inside it. Kept only where it cuts the camera cost to ``ENDS_GAIN``
-    (the last pass's camera may rightly have seen no wall there)."""
+    """The last face pass's outline ``face`` (its well-fitted lines ``last``), or the silhouette
+    ``sil`` with the face lines also only an earlier pass fitted (``seen``: the latest of each),
+    whichever the camera believes: each pass's camera is another rough guess, and one that sees
+    no wall beside a line leaves it on the silhouette, where an earlier camera saw the wall and
+    the line found the face edge inside it. Kept only where it cuts the camera cost to
+    ``ENDS_GAIN`` (the last pass's camera may rightly have seen no wall there)."""
     if not set(seen) - set(last):
         return face
-    H = homography(rf.blade_frame(blank), rf.corners_array(sil))
-    carried = _face_outline(sil, seen, blank.width * rf.px_per_mm(H, blank))
-    costs = camera_check.camera_costs(np.array([rf.corners_array(face), rf.corners_array(carried)]),
-                                      (gray.shape[1], gray.shape[0]), blank.length / blank.width)
-    return carried if costs[1] <= ENDS_GAIN * costs[0] else face
+    return _camera_prefers(gray, blank, face, _face_with(sil, seen, blank))
 
 
 def _tip_face(gray: np.ndarray, cur: dict, fit, wall_px: float, reach: float, rng):
@@ -622,8 +633,88 @@ def _line_through(corners: dict, name: str) -> np.ndarray:
     return np.array([n[0], n[1], -n @ p])
 
 
+@dataclass
+class FineCorners:
+    """The fine stages' result from one outline (full-photo px): the silhouette outline they
+    started the face from (``coarse``), the final corners, their modes and sigmas."""
+
+    corners: dict[str, tuple[float, float]]
+    coarse: dict[str, tuple[float, float]]
+    modes: dict[str, str]
+    sigma_px: dict[str, float]
+
+
+def fine_corners(image: np.ndarray, blank: BlankSpec, quad: np.ndarray, *, refine: bool = True) -> FineCorners:
+    """The fine stages (silhouette, camera repair, face passes, polish, the upper edge's turn
+    and the ends' repair) from any outline O, P, R, Q ``quad`` (full-photo px) of a (h, w[, 3])
+    photo of a key of ``blank``."""
+    fine_img, f_fine = _reduce(image, FINE_SIDE)
+    return _fine(to_gray(fine_img), f_fine, blank, _to_scale(np.asarray(quad, float), 1.0, f_fine), refine=refine)
+
+
+def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.ndarray, *,
+          refine: bool = True) -> FineCorners:
+    """``fine_corners`` on the photo already reduced to at most ``FINE_SIDE`` px (factor
+    ``f_fine`` reduced/full), from an outline in its px."""
+    m = _Blade(blank)
+    rng = np.random.default_rng(0)
+    wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
+    quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
+    turned = _upper_pivot(fine_gray, quad_fine, m)
+    if turned is not None:
+        quad_fine = turned[0]
+    # its own random draws: an outline the camera believes is traced exactly as before
+    quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
+    quad_full = _to_scale(quad_fine, f_fine, 1.0)
+    coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
+    modes = dict.fromkeys(CORNER_NAMES, "coarse")
+    sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
+    if not refine:
+        return FineCorners(dict(coarse), coarse, modes, sigma)
+    sil = _scale_corners(coarse, 1.0, f_fine)
+    face, good, unsure = _face_pass(fine_gray, blank, sil, rng)
+    seen, doubted = dict(good), dict(unsure)
+    for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
+        nxt, good, unsure = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
+        seen.update(good)
+        doubted.update(unsure)
+        step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
+        face = nxt
+        if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
+            break
+    face = _face_carried(fine_gray, blank, sil, face, good, seen)
+    # a line no pass fitted well, whose profiles too seldom saw an edge on it (a handle's
+    # face edge as light as its wall on one side), is only a candidate: each alone on the
+    # face outline, kept where the camera believes it as above
+    for name, line in doubted.items():
+        if name not in seen:
+            face = _camera_prefers(fine_gray, blank, face, _face_with(face, {name: line}, blank))
+    # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
+    # there, well inside the proposal's 3 px, and a person's or the pipeline's own
+    # refinement (``improve_annotations`` refines the proposal on the full photo) follows
+    for _ in range(REFINE_PASSES):
+        cr = rf.refine_corners(fine_gray, blank, face)
+        face, modes = cr.corners, cr.mode
+        sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
+        if max(cr.moved_px.values()) < 0.05 * f_fine:
+            break
+    # a coded upper edge's direction from both its uncut stretches, now that the tip is
+    # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
+    face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
+    # its own random draws, like the silhouette's repair
+    quad_face = rf.corners_array(face)
+    ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
+    if ends is not quad_face:
+        cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
+        face, modes = cr.corners, cr.mode
+        sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
+        face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
+    return FineCorners(_scale_corners(face, f_fine, 1.0), coarse, dict(modes), sigma)
+
+
 def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) -> AutoCorners:
-    """Propose O, P, R, Q (photo px) for a (h, w[, 3]) photo of a key of ``blank``.
+    """Propose O, P, R, Q (photo px) for a (h, w[, 3]) photo of a key of ``blank``: the coarse
+    outline (search, rescore, silhouette by segmentation), then ``fine_corners`` from it.
 
     Raises ``ValueError`` when no straight edge long enough to be a blade is found at all.
     """
@@ -639,7 +730,6 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
     if not hyps:
         raise ValueError("no straight edge in the photo is long enough to be a key's blade")
     m = _Blade(blank)
-    rng = np.random.default_rng(0)
     ctx = bladefind.context(mid, blank)
     fine = sorted((bladefind.rescore(mid, blank, h, f_mid / f_small, ctx) for h in hyps), key=lambda h: -h.score)
     top = fine[0]
@@ -654,59 +744,8 @@ def find_corners(image: np.ndarray, blank: BlankSpec, *, refine: bool = True) ->
                                       b_up if c_up >= WIDTH_CLEAR else None)
     # the silhouette, the face pass and the polish on at most FINE_SIDE px: a line fit there is
     # already sub-pixel
-    quad_fine = _to_scale(top_quad, f_mid, f_fine)
-    wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
-    quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
-    turned = _upper_pivot(fine_gray, quad_fine, m)
-    if turned is not None:
-        quad_fine = turned[0]
-    # its own random draws: an outline the camera believes is traced exactly as before
-    quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
-    quad_full = _to_scale(quad_fine, f_fine, 1.0)
-    coarse = {n: (float(quad_full[i, 0]), float(quad_full[i, 1])) for i, n in enumerate(CORNER_NAMES)}
-    corners = dict(coarse)
-    modes = dict.fromkeys(CORNER_NAMES, "coarse")
-    sigma = dict.fromkeys(CORNER_NAMES, float("nan"))
-    if refine:
-        sil = _scale_corners(coarse, 1.0, f_fine)
-        face, good, unsure = _face_pass(fine_gray, blank, sil, rng)
-        seen, doubted = dict(good), dict(unsure)
-        for _ in range(FACE_PASSES - 1):  # the camera of a silhouette is rough: ask the face's
-            nxt, good, unsure = _face_pass(fine_gray, blank, sil, rng, camera_from=face)
-            seen.update(good)
-            doubted.update(unsure)
-            step = max(float(np.hypot(*(np.subtract(nxt[c], face[c])))) for c in CORNER_NAMES)
-            face = nxt
-            if step < 0.05:  # the camera no longer changes the face: another pass would repeat it
-                break
-        face = _face_carried(fine_gray, blank, sil, face, good, seen)
-        # a line no pass fitted well, whose profiles too seldom saw an edge on it (a handle's
-        # face edge as light as its wall on one side), is only a candidate: each alone on the
-        # face outline, kept where the camera believes it as above
-        for name, line in doubted.items():
-            if name not in seen:
-                face = _face_carried(fine_gray, blank, face, face, {}, {name: line})
-        # polished on at most FINE_SIDE px: its lines are fitted to a few hundredths of a pixel
-        # there, well inside the proposal's 3 px, and a person's or the pipeline's own
-        # refinement (``improve_annotations`` refines the proposal on the full photo) follows
-        for _ in range(REFINE_PASSES):
-            cr = rf.refine_corners(fine_gray, blank, face)
-            face, modes = cr.corners, cr.mode
-            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}  # in the full photo's px
-            if max(cr.moved_px.values()) < 0.05 * f_fine:
-                break
-        # a coded upper edge's direction from both its uncut stretches, now that the tip is
-        # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
-        face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
-        # its own random draws, like the silhouette's repair
-        quad_face = rf.corners_array(face)
-        ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
-        if ends is not quad_face:
-            cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
-            face, modes = cr.corners, cr.mode
-            sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
-            face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
-        corners = _scale_corners(face, f_fine, 1.0)
+    res = _fine(fine_gray, f_fine, blank, _to_scale(top_quad, f_mid, f_fine), refine=refine)
+    corners, coarse, modes, sigma = res.corners, res.coarse, res.modes, res.sigma_px
     # trusted only as far as the outline clearly beats every different one and each corner
     # rests on two fitted edge lines
     trust = float(np.clip(margin / MARGIN_FULL, 0, 1))

@@ -54,6 +54,24 @@ def test_a_plain_flat_key_is_found_to_a_pixel(name, seed):
     assert min(found.confidence.values()) >= LOW
 
 
+def test_the_fine_stages_run_from_any_outline():
+    """``fine_corners`` takes any outline (full-photo px): from one a few px off each corner it
+    lands on the flat key's corners; without the refinement it stops at the silhouette."""
+    blank = seeded_blanks()["KW1"]
+    sc = render(blank, 3)
+    image = np.ascontiguousarray(sc.image[:, ::-1])
+    w = image.shape[1]
+    truth = {k: (w - 1 - x, y) for k, (x, y) in sc.corners.items()}
+    true = np.array([truth[k] for k in ac.CORNER_NAMES], float)
+    off = true + np.array([[3.0, -2.0], [-2.5, 2.0], [2.0, 3.0], [-3.0, -2.5]])
+    got = ac.fine_corners(image, blank, off)
+    assert set(got.corners) == set(ac.CORNER_NAMES) == set(got.modes) == set(got.sigma_px)
+    assert _worst(got.corners, truth) <= 1.0
+    coarse = ac.fine_corners(image, blank, off, refine=False)
+    assert coarse.corners == coarse.coarse == got.coarse
+    assert set(coarse.modes.values()) == {"coarse"}
+
+
 def test_every_outline_turns_as_a_camera_above_the_key_sees_it():
     blank = seeded_blanks()["KW1"]
     image = np.ascontiguousarray(render(blank, 3).image[:, ::-1])
@@ -362,7 +380,7 @@ def test_a_doubted_shoulder_alone_on_the_face_outline_is_kept_where_the_camera_b
     on_wall = f.quad.copy()
     on_wall[[0, 3], 0] += 20.0
     face = dict(zip(names, map(tuple, on_wall), strict=True))
-    kept = ac._face_carried(gray, blank, face, face, {}, {"shoulder": shoulder})
+    kept = ac._camera_prefers(gray, blank, face, ac._face_with(face, {"shoulder": shoulder}, blank))
     assert max(np.hypot(*np.subtract(kept[n], true[n])) for n in names) < 1e-6
     wrong = np.array([1.0, 0.0, -(f.x0 + 20.0)])
-    assert ac._face_carried(gray, blank, true, true, {}, {"shoulder": wrong}) is true
+    assert ac._camera_prefers(gray, blank, true, ac._face_with(true, {"shoulder": wrong}, blank)) is true
