@@ -35,7 +35,10 @@ sees as the blank's rectangle gets each of its lines searched again over a wide 
 others kept) and takes the photo's straight edge with which the camera believes it (a lower
 edge on a shadow, a tip on a groove's end); a face outline whose aspect is still ~1 % off gets
 its tip and shoulder tried against the straight edges just beside them (a handle wall's far
-edge, a groove's end), kept only where the camera fits clearly better.
+edge, a groove's end), kept only where the camera fits clearly better. A face outline the
+camera does not believe at all gets its upper edge tried back on the silhouette's (a face pass
+stepped in onto a warding groove's edge) and, for a coded edge, turned onto the tip stretch's
+faint edges; the upper edge's turn on the face outline is refused where the camera rejects it.
 
 Confidence per corner: the corner refinement's (an intersection of two trusted lines, its
 sigma), times ``margin / MARGIN_FULL`` (capped at 1): only a clear winner is trusted; halved
@@ -390,6 +393,66 @@ def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: _Blade, ratio: float, rn
     return new if new_cost <= ENDS_GAIN * cost else quad
 
 
+def _upper_turns(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> list[np.ndarray]:
+    """A coded upper edge's lines through its shoulder stretch's middle (the pivot) onto each
+    edge the tip stretch's summed profiles show (``_faint_edges``; a x + b y + c = 0): where no
+    line is seen on most of that stretch's profiles one by one (a tip stretch of the table's
+    shade) ``_upper_pivot`` keeps the upper line's direction from the few mm next to the
+    shoulder, and these are the candidates the camera can still judge."""
+    tip = m.upper_tip
+    if tip is None:
+        return []
+    O, P, R, Q = quad
+    d = R - Q
+    ln, w = float(np.hypot(*d)), float(np.hypot(*(Q - O)))
+    if ln < 20 or w < 5:
+        return []
+    nrm = np.array([-d[1], d[0]]) / ln
+    pivot = Q + 0.5 * (m.upper_uncut[0] + m.upper_uncut[1]) * d
+    a, b = Q + tip[0] * d, Q + tip[1] * d
+    mid = 0.5 * (a + b)
+    out = []
+    for abc in _faint_edges(gray, a, b, PIVOT_REACH * w, ENDS_FAINT):
+        den = float(abc[:2] @ nrm)
+        if abs(den) < 1e-6:
+            continue
+        x = mid - (float(abc[:2] @ mid) + float(abc[2])) / den * nrm  # where it crosses the stretch's middle normal
+        out.append(_line_through({"Q": pivot, "R": x}, "upper"))
+    return out
+
+
+def _camera_rescue(gray: np.ndarray, quad: np.ndarray, sil: np.ndarray, m: _Blade, ratio: float) -> np.ndarray:
+    """A face outline no centred camera sees as the blank's rectangle (cost above ``CAMERA_OK``)
+    with its upper line replaced by the silhouette's (a face pass that stepped in onto a warding
+    groove's edge, 30 px inside an upper edge already on the face) or, for a coded upper edge,
+    by a turn onto its tip stretch's edges (``_upper_turns``): the one the camera believes,
+    kept only where it cuts the cost to ``ENDS_GAIN``; else ``quad``."""
+    size = (gray.shape[1], gray.shape[0])
+    cost = float(camera_check.camera_costs(quad[None], size, ratio)[0])
+    if cost <= CAMERA_OK:
+        return quad
+    w = float(np.hypot(*(quad[3] - quad[0])))
+    lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
+    # only the upper edge: the other lines' silhouette is the camera repair's choice already,
+    # which a wrong tip can fool with a wrong lower edge that the face pass then mended
+    cands = {"upper": [_line_through(dict(zip(CORNER_NAMES, sil, strict=True)), "upper")] + _upper_turns(gray, quad, m)}
+    outlines = []
+    for name, found in cands.items():
+        for abc in found:
+            trial = dict(lines, **{name: abc})
+            pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
+            if any(p is None for p in pts):
+                continue
+            new = np.array(pts, float)
+            if np.max(np.hypot(*(new - quad).T)) <= 2 * w:  # else the line crossed another: no outline
+                outlines.append(new)
+    if not outlines:
+        return quad
+    costs = camera_check.camera_costs(np.array(outlines), size, ratio)
+    k = int(np.argmin(costs))
+    return outlines[k] if costs[k] <= CAMERA_OK and costs[k] <= ENDS_GAIN * cost else quad
+
+
 def _shoulder_inside_wall(quad: np.ndarray, blank: BlankSpec, shape: tuple[int, ...]) -> np.ndarray | None:
     """The outline's shoulder line moved onto the handle's face, were it on the far edge of the
     handle's wall the outline's camera predicts (a x + b y + c = 0; None where no wall shows).
@@ -409,7 +472,7 @@ def _shoulder_inside_wall(quad: np.ndarray, blank: BlankSpec, shape: tuple[int, 
     return _line_through({"O": p, "Q": q}, "shoulder")
 
 
-def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndarray, float] | None:
+def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade, guard: bool = False) -> tuple[np.ndarray, float] | None:
     """A coded upper edge turned about its shoulder stretch onto its uncut stretch at the tip.
 
     Next to the shoulder a coded edge is straight for a few mm only, so the upper line fitted
@@ -418,7 +481,9 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndar
     through the shoulder stretch's middle (the pivot), the one most of the tip stretch's profiles
     see an edge on is the upper edge: a groove or a wall's far edge beside it runs parallel, not
     through the pivot, and a deeper last cut's flank is no straight line. (outline with R and Q
-    on that line, the new R's standard error px) or None where the tip stretch does not agree.
+    on that line, the new R's standard error px) or None where the tip stretch does not agree
+    or, with ``guard``, where the turned outline is one a centred camera believes less than the
+    old and not at all (cost above ``CAMERA_OK``).
     """
     tip = m.upper_tip
     if tip is None:
@@ -476,6 +541,15 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndar
         return None
     out = quad.copy()
     out[2], out[3] = r, q
+    # (``guard``) a line through the pivot that a groove or a wall's far edge parallel to the
+    # edge explains over the short tip stretch is turned by a degree or two: carried to R it
+    # misses by a groove's width, and a centred camera sees a trapezoid no tilt makes (cost
+    # 5 -> 24 on a tilted SC1); a right turn makes the outline more like the blank's rectangle.
+    # Not on the silhouette: the camera repair that follows it may mend a worse turn
+    if guard:
+        costs = camera_check.camera_costs(np.array([quad, out]), (gray.shape[1], gray.shape[0]), m.ratio)
+        if costs[1] > max(costs[0], CAMERA_OK):
+            return None
     # at R the turn's error, carried from the stretch's middle to R
     sigma = rms / np.sqrt(len(o)) * float(np.hypot(1.0, (ln - float((pivot - Q) @ u)) / max(float(np.mean(np.abs(lv))), 1e-9)))
     return out, sigma
@@ -484,7 +558,7 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> tuple[np.ndar
 def _turn_upper(gray: np.ndarray, face: dict, sigma: dict, m: _Blade, f_fine: float) -> tuple[dict, dict]:
     """``face`` (px of ``gray``) with R and Q on the turned upper edge where ``_upper_pivot``
     finds it; R's sigma (full-photo px, ``f_fine`` reduced/full) grows by the turn's error."""
-    turned = _upper_pivot(gray, rf.corners_array(face), m)
+    turned = _upper_pivot(gray, rf.corners_array(face), m, guard=True)
     if turned is None:
         return face, sigma
     quad, s_r = turned
@@ -701,6 +775,12 @@ def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.
     # a coded upper edge's direction from both its uncut stretches, now that the tip is
     # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
     face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
+    quad_face = rf.corners_array(face)
+    rescued = _camera_rescue(fine_gray, quad_face, rf.corners_array(sil), m, blank.length / blank.width)
+    if rescued is not quad_face:
+        cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, rescued), strict=True)))
+        face, modes = cr.corners, cr.mode
+        sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
     # its own random draws, like the silhouette's repair
     quad_face = rf.corners_array(face)
     ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))

@@ -384,3 +384,45 @@ def test_a_doubted_shoulder_alone_on_the_face_outline_is_kept_where_the_camera_b
     assert max(np.hypot(*np.subtract(kept[n], true[n])) for n in names) < 1e-6
     wrong = np.array([1.0, 0.0, -(f.x0 + 20.0)])
     assert ac._camera_prefers(gray, blank, true, ac._face_with(true, {"shoulder": wrong}, blank)) is true
+
+
+def test_a_face_upper_edge_on_a_warding_groove_goes_back_to_the_silhouettes_where_the_camera_believes_it():
+    """A face pass that stepped in from an upper edge already on the face onto a warding
+    groove's edge inside it leaves an outline no centred camera sees as the blank's: the
+    silhouette's upper edge is put back; a believable face outline stays."""
+    blank = seeded_blanks()["TRK-A"]
+    img, truth, wrong = _frontal_blade(blank, "upper")
+    m = ac._Blade(blank)
+    ratio = blank.length / blank.width
+    fixed = ac._camera_rescue(img, wrong, truth, m, ratio)
+    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
+    assert ac._camera_rescue(img, truth, wrong, m, ratio) is truth
+
+
+def test_a_coded_upper_edge_far_off_at_the_tip_is_turned_onto_its_tip_stretch_where_the_camera_believes_it():
+    """An upper line right next to the shoulder but 30 px off at the tip, on a face outline the
+    camera rejects: turned about the shoulder stretch onto the tip stretch's edge (the
+    silhouette's upper edge as wrong)."""
+    blank = seeded_blanks()["KW1"]
+    img, truth = _frontal_coded_blade(blank, False)
+    m = ac._Blade(blank)
+    at = 0.5 * sum(m.upper_uncut)
+    wrong = truth.copy()
+    wrong[2] = truth[2] + np.array([0.0, 30.0])
+    wrong[3] = truth[3] - np.array([0.0, 30.0 * at / (1 - at)])
+    fixed = ac._camera_rescue(img, wrong, wrong, m, blank.length / blank.width)
+    assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
+
+
+def test_a_turn_of_the_face_upper_edge_that_the_camera_rejects_is_refused():
+    """Where the tip stretch shows only an edge 25 px inside the upper edge (a groove's edge
+    there), the turn onto it makes an outline no centred camera sees as the blank's: on the
+    face outline (``guard``) the turn is refused; the silhouette's repair may still mend it."""
+    blank = seeded_blanks()["KW1"]
+    m = ac._Blade(blank)
+    f = _Frontal(blank, table=60.0, face=190.0)
+    f.img[(f.xs > f.x0 + 0.08 * f.length) & (f.xs < f.x0 + 0.8 * f.length) & (f.ys < f.top + 0.35 * f.width)] = 60.0
+    f.img[(f.xs >= f.x0 + 0.8 * f.length) & (f.ys < f.top + 25.0)] = 60.0  # the tip stretch's edge inside
+    img = f.photo()
+    assert ac._upper_pivot(img, f.quad, m) is not None
+    assert ac._upper_pivot(img, f.quad, m, guard=True) is None
