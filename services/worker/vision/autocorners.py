@@ -377,6 +377,16 @@ def _camera_complete(gray: np.ndarray, quad: np.ndarray, m: bladefind.BladeModel
     return new if new_cost <= CAMERA_OK else quad
 
 
+def _ends_judged(blank: BlankSpec, modes: dict) -> bool:
+    """Whether the camera can tell an end's error from the outline's: a cut upper edge is fitted
+    over a few mm, and where its corners do not both rest on two well-fitted lines its
+    direction may be what leaves the aspect ~1 % off, which the end repair would read as a
+    wrong end (development and validation from the true outline: 4 of 4 such ends moved
+    5-17 px off, none onto the truth)."""
+    cut_upper = blank.cut is Cut.double_edge or (blank.bitting is not None and blank.cut is not Cut.track)
+    return not cut_upper or all(modes.get(c) == "intersection" for c in ("R", "Q"))
+
+
 def _camera_ends(gray: np.ndarray, quad: np.ndarray, m: _Blade, ratio: float, rng) -> np.ndarray:
     """A tip or shoulder a few % of the length off (a groove's end, a handle's wall's far edge)
     leaves the outline's aspect about 1 % off the blank's, which a centred camera fitted to a
@@ -783,7 +793,9 @@ def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.
         sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
     # its own random draws, like the silhouette's repair
     quad_face = rf.corners_array(face)
-    ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
+    ends = quad_face
+    if _ends_judged(blank, modes):
+        ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
     if ends is not quad_face:
         cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
         face, modes = cr.corners, cr.mode

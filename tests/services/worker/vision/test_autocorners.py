@@ -426,3 +426,16 @@ def test_a_turn_of_the_face_upper_edge_that_the_camera_rejects_is_refused():
     img = f.photo()
     assert ac._upper_pivot(img, f.quad, m) is not None
     assert ac._upper_pivot(img, f.quad, m, guard=True) is None
+
+
+def test_the_ends_are_judged_by_the_camera_only_where_a_cut_upper_edge_rests_on_fitted_lines():
+    """A cut upper edge fitted badly may be what leaves the aspect off: its ends are not moved
+    then; a track's upper edge runs the whole blade and does not stop the end repair."""
+    blanks = seeded_blanks()
+    right = dict.fromkeys(ac.CORNER_NAMES, "intersection")
+    doubted = dict(right, R="projected")
+    for name in ("KW1", "SC1", "DBL-A"):
+        assert ac._ends_judged(blanks[name], right)
+        assert not ac._ends_judged(blanks[name], doubted)
+        assert not ac._ends_judged(blanks[name], dict(right, Q="loose"))
+    assert ac._ends_judged(blanks["TRK-A"], doubted)
