@@ -431,12 +431,14 @@ def _upper_turns(gray: np.ndarray, quad: np.ndarray, m: _Blade) -> list[np.ndarr
     return out
 
 
-def _camera_rescue(gray: np.ndarray, quad: np.ndarray, sil: np.ndarray, m: _Blade, ratio: float) -> np.ndarray:
+def _camera_rescue(gray: np.ndarray, quad: np.ndarray, uppers: list[np.ndarray], m: _Blade, ratio: float) -> np.ndarray:
     """A face outline no centred camera sees as the blank's rectangle (cost above ``CAMERA_OK``)
-    with its upper line replaced by the silhouette's (a face pass that stepped in onto a warding
-    groove's edge, 30 px inside an upper edge already on the face) or, for a coded upper edge,
-    by a turn onto its tip stretch's edges (``_upper_turns``): the one the camera believes,
-    kept only where it cuts the cost to ``ENDS_GAIN``; else ``quad``."""
+    with its upper line replaced by one of the silhouette's ``uppers`` (a x + b y + c = 0: the
+    final silhouette's, where a face pass stepped in onto a warding groove's edge 30 px inside an
+    upper edge already on the face; the traced one, where the silhouette's turn was one the
+    camera rejected) or, for a coded upper edge, by a turn onto its tip stretch's edges
+    (``_upper_turns``): the one the camera believes, kept only where it cuts the cost to
+    ``ENDS_GAIN``; else ``quad``."""
     size = (gray.shape[1], gray.shape[0])
     cost = float(camera_check.camera_costs(quad[None], size, ratio)[0])
     if cost <= CAMERA_OK:
@@ -445,7 +447,7 @@ def _camera_rescue(gray: np.ndarray, quad: np.ndarray, sil: np.ndarray, m: _Blad
     lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
     # only the upper edge: the other lines' silhouette is the camera repair's choice already,
     # which a wrong tip can fool with a wrong lower edge that the face pass then mended
-    cands = {"upper": [_line_through(dict(zip(CORNER_NAMES, sil, strict=True)), "upper")] + _upper_turns(gray, quad, m)}
+    cands = {"upper": list(uppers) + _upper_turns(gray, quad, m)}
     outlines = []
     for name, found in cands.items():
         for abc in found:
@@ -480,6 +482,12 @@ def _shoulder_inside_wall(quad: np.ndarray, blank: BlankSpec, shape: tuple[int, 
         return None
     p, q = apply_h(H, np.array([[-wall, 0.0], [-wall, blank.width]]))
     return _line_through({"O": p, "Q": q}, "shoulder")
+
+
+def _turn_rejected(gray: np.ndarray, quad: np.ndarray, turned: np.ndarray, ratio: float) -> bool:
+    """Whether a centred camera believes the outline ``turned`` less than ``quad`` and not at all."""
+    costs = camera_check.camera_costs(np.array([quad, turned]), (gray.shape[1], gray.shape[0]), ratio)
+    return bool(costs[1] > max(costs[0], CAMERA_OK))
 
 
 def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade, guard: bool = False) -> tuple[np.ndarray, float] | None:
@@ -556,10 +564,8 @@ def _upper_pivot(gray: np.ndarray, quad: np.ndarray, m: _Blade, guard: bool = Fa
     # misses by a groove's width, and a centred camera sees a trapezoid no tilt makes (cost
     # 5 -> 24 on a tilted SC1); a right turn makes the outline more like the blank's rectangle.
     # Not on the silhouette: the camera repair that follows it may mend a worse turn
-    if guard:
-        costs = camera_check.camera_costs(np.array([quad, out]), (gray.shape[1], gray.shape[0]), m.ratio)
-        if costs[1] > max(costs[0], CAMERA_OK):
-            return None
+    if guard and _turn_rejected(gray, quad, out, m.ratio):
+        return None
     # at R the turn's error, carried from the stretch's middle to R
     sigma = rms / np.sqrt(len(o)) * float(np.hypot(1.0, (ln - float((pivot - Q) @ u)) / max(float(np.mean(np.abs(lv))), 1e-9)))
     return out, sigma
@@ -745,7 +751,11 @@ def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.
     wpx = float(np.hypot(*(quad_fine[3] - quad_fine[0])))
     quad_fine, _, _ = _verify(fine_gray, quad_fine, m, rng, searches=tuple(k * wpx for k in WIDE_SEARCH))
     turned = _upper_pivot(fine_gray, quad_fine, m)
+    uppers = []  # the silhouette's upper lines the face's rescue may try
     if turned is not None:
+        if _turn_rejected(fine_gray, quad_fine, turned[0], m.ratio):
+            # the camera repair below may mend a worse turn; if not, the traced line stays a candidate
+            uppers.append(_line_through(dict(zip(CORNER_NAMES, quad_fine, strict=True)), "upper"))
         quad_fine = turned[0]
     # its own random draws: an outline the camera believes is traced exactly as before
     quad_fine = _camera_complete(fine_gray, quad_fine, m, blank.length / blank.width, np.random.default_rng(1))
@@ -786,7 +796,8 @@ def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.
     # placed (and before the camera judges the ends: a wrong R reads as a wrong end)
     face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
     quad_face = rf.corners_array(face)
-    rescued = _camera_rescue(fine_gray, quad_face, rf.corners_array(sil), m, blank.length / blank.width)
+    uppers.append(_line_through(sil, "upper"))
+    rescued = _camera_rescue(fine_gray, quad_face, uppers, m, blank.length / blank.width)
     if rescued is not quad_face:
         cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, rescued), strict=True)))
         face, modes = cr.corners, cr.mode

@@ -394,9 +394,11 @@ def test_a_face_upper_edge_on_a_warding_groove_goes_back_to_the_silhouettes_wher
     img, truth, wrong = _frontal_blade(blank, "upper")
     m = ac._Blade(blank)
     ratio = blank.length / blank.width
-    fixed = ac._camera_rescue(img, wrong, truth, m, ratio)
+    def upper(quad):
+        return ac._line_through(dict(zip(ac.CORNER_NAMES, quad, strict=True)), "upper")
+    fixed = ac._camera_rescue(img, wrong, [upper(wrong), upper(truth)], m, ratio)
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
-    assert ac._camera_rescue(img, truth, wrong, m, ratio) is truth
+    assert ac._camera_rescue(img, truth, [upper(wrong)], m, ratio) is truth
 
 
 def test_a_coded_upper_edge_far_off_at_the_tip_is_turned_onto_its_tip_stretch_where_the_camera_believes_it():
@@ -410,7 +412,8 @@ def test_a_coded_upper_edge_far_off_at_the_tip_is_turned_onto_its_tip_stretch_wh
     wrong = truth.copy()
     wrong[2] = truth[2] + np.array([0.0, 30.0])
     wrong[3] = truth[3] - np.array([0.0, 30.0 * at / (1 - at)])
-    fixed = ac._camera_rescue(img, wrong, wrong, m, blank.length / blank.width)
+    fixed = ac._camera_rescue(img, wrong, [ac._line_through(dict(zip(ac.CORNER_NAMES, wrong, strict=True)), "upper")], m,
+                              blank.length / blank.width)
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
 
 
