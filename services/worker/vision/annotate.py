@@ -57,7 +57,8 @@ def decode_code(blank: BlankSpec, p) -> dict | None:
     return out
 
 
-def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, cr) -> tuple[Annotations, dict, dict]:
+def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, cr,
+                 image: np.ndarray | None = None) -> tuple[Annotations, dict, dict]:
     """Annotations whose curves are found in the photo (in the refined corners).
 
     A coded edge (a blank with a bitting specification) is the best-supported code's edge; every
@@ -65,9 +66,11 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
     Either is then snapped to the photo by the refinement, like clicks; ``cr`` is the corners'
     refinement (``refine_corners``), shared with the refinement step. Also returns the found
     edges (name -> (n, 2) mm in the refined corners: a code's on the 0.02 mm grid, for
-    ``_prefer_code``; a traced one, for ``_trace_disagreement``).
+    ``_prefer_code``; a traced one, for ``_trace_disagreement``). ``image``: the photo itself, whose
+    colour the trace also sees (a face edge of the table's brightness but not its colour).
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
+    from services.worker.vision.trace import chroma
 
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info, coarse = {}, {}, {}
@@ -77,7 +80,7 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
             _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
             found[name] = (edge_mm, {"method": "code", **meta})
     else:
-        found = trace_curves(gray, blank, cr.corners, coarse)
+        found = trace_curves(gray, blank, cr.corners, coarse, None if image is None else chroma(image))
     # a found curve lies on the blade (a trace's ends carried along its slope may leave it)
     found = {n: (_on_blade(mm, blank), meta) for n, (mm, meta) in found.items()}
     # a traced curve is checked against its snap as the halved trace was (what the check was measured on)
@@ -294,7 +297,7 @@ def improve_annotations(
             raise UserError("automatic curves need the four corners O, P, R, Q (or ask for automatic corners too)")
         gray = to_gray(image)
         auto_cr = refine_corners(gray, blank, annotations.corners.model_dump())
-        annotations, report["auto"], models = _auto_curves(gray, annotations, blank, auto_cr)
+        annotations, report["auto"], models = _auto_curves(gray, annotations, blank, auto_cr, image)
         refine = True
     raw_plan = _grid_curves(annotations, blank, size)  # validates the (person's) annotations
     current = annotations

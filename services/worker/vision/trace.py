@@ -38,6 +38,7 @@ from services.worker.vision.edges import STEP_MONOTONE, apply_h
 from services.worker.vision.walls import PRIOR_FOCAL_FRAC, camera_from_homography, wall_offsets
 from shared.schemas.blank import BlankSpec
 
+COLOUR_MIN_NOISE = 0.05  # grey levels per px: a chroma channel flatter than this carries no colour (a grey photo)
 SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
 MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
 SLOPE_PRICE = 0.35  # SNR units per row of rise per column: a mild preference for straight
@@ -165,6 +166,57 @@ class Raster:
     ppm: float  # raster px per mm (the photo's, or half of it on a reduced photo)
     step: np.ndarray  # (C, R) bool: the photo looks like a step here, not a thin line (a scratch)
     centre: np.ndarray | None = None  # (C,) mm: a ribbon's path; its rows are then ``y`` off it
+    colour: Colour | None = None  # the photo's chroma on the same grid (None: a grey photo)
+
+
+@dataclass
+class Colour:
+    """The chroma of a raster along its colour axis (``colour_axis``): gradients and noise as Raster's."""
+
+    gx: np.ndarray  # (C, R) axis units per mm
+    gy: np.ndarray
+    noise: float
+    step: np.ndarray  # (C, R) bool, as Raster.step
+
+
+def chroma(image: np.ndarray) -> np.ndarray | None:
+    """(h, w, 2) float32 chroma (Cr, Cb of YCrCb: colour without luminance) of a BGR photo, or
+    None for a grey one (a single channel)."""
+    if image.ndim != 3:
+        return None
+    img = image if image.dtype == np.uint8 else np.asarray(image, np.float32)  # (cvtColor: no float64)
+    ycc = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2YCrCb)
+    return np.ascontiguousarray(ycc[..., 1:], dtype=np.float32)
+
+
+def colour_axis(planes: np.ndarray, d: float) -> np.ndarray | None:
+    """The colour axis of rectified, smoothed chroma ``planes`` (C, R, 2) (``d`` mm per row):
+    each channel in units of its own gradient noise, the direction of their largest joint
+    gradient across the rows (the structure tensor's first eigenvector; in a blade frame mostly
+    the key against the table). Returns the weights (2,) of the channels in the one image along
+    it, or None when the chroma is flat (a grey photo: no colour edge to see)."""
+    g = [np.gradient(planes[..., i], d, axis=1) for i in range(2)]
+    n = np.array([_noise(gi) for gi in g])
+    if np.any(n * d < COLOUR_MIN_NOISE):
+        return None
+    w = [gi / ni for gi, ni in zip(g, n, strict=True)]
+    T = np.array([[np.sum(w[i] * w[j]) for j in range(2)] for i in range(2)])
+    _, vec = np.linalg.eigh(T)
+    return vec[:, -1] / n
+
+
+def _colour(planes: np.ndarray | None, d: float, axis: np.ndarray | None = None) -> Colour | None:
+    """The Colour of rectified, smoothed chroma ``planes`` (C, R, 2) along ``axis`` (its own by default)."""
+    if planes is None:
+        return None
+    if axis is None:
+        axis = colour_axis(planes, d)
+        if axis is None:
+            return None
+    q = np.ascontiguousarray(planes @ axis.astype(np.float32))
+    gy = np.gradient(q, d, axis=1)
+    gx = np.gradient(q, d, axis=0) if q.shape[0] > 1 else np.zeros_like(q)
+    return Colour(gx, gy, _noise(gy), _step_edges(q))
 
 
 def _step_edges(img: np.ndarray) -> np.ndarray:
@@ -177,11 +229,13 @@ def _step_edges(img: np.ndarray) -> np.ndarray:
 
 
 def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: np.ndarray,
-           span: tuple[float, float], noise: float) -> Raster:
+           span: tuple[float, float], noise: float, planes: np.ndarray | None = None,
+           colour: tuple[np.ndarray, float] | None = None) -> Raster:
     """The photo at its full resolution in a ribbon along a path ``centre`` (C,) mm at ``x``: row i
     of column j is the blade point (x[j], centre[j] + y[i]), y from ``span[0]`` to ``span[1]`` mm
     (a pixel apart, 0 among them). Its gradients are the blade frame's (the ribbon is sheared along the path's slope);
-    ``noise`` is the full-resolution gradient noise (a ribbon along an edge is mostly edge)."""
+    ``noise`` is the full-resolution gradient noise (a ribbon along an edge is mostly edge);
+    ``planes`` the photo's chroma, and ``colour`` its full-resolution axis and noise (``full_colour``)."""
     d = 1.0 / ppm
     offs = np.arange(np.ceil(span[0] / d - 1e-9), np.floor(span[1] / d + 1e-9) + 1) * d
     pts = np.column_stack([np.repeat(x, len(offs)), (centre[:, None] + offs[None, :]).ravel()])
@@ -193,10 +247,16 @@ def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: n
     along = np.gradient(img, d, axis=0) if len(x) > 1 else np.zeros_like(img)
     slope = np.gradient(centre, x) if len(x) > 1 else np.zeros(len(x))
     gx = along - slope[:, None] * gy  # d/dx at fixed y = d/dx along the ribbon - the path's slope x d/dy
-    return Raster(x, offs, gx, gy, noise, ppm, _step_edges(img), centre)
+    col = None
+    if planes is not None and colour is not None:
+        pl = cv2.remap(planes, px[..., 0], px[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        c = _colour(cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8), d, colour[0])
+        col = Colour(c.gx - slope[:, None] * c.gy, c.gy, colour[1], c.step)
+    return Raster(x, offs, gx, gy, noise, ppm, _step_edges(img), centre, col)
 
 
-def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> Raster:
+def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float,
+            planes: np.ndarray | None = None) -> Raster:
     """Sample the photo on a blade-frame grid, a pixel apart both ways, smoothed by ~1 px.
 
     A photo sharper than ``MAX_TRACE_PPM`` is first halved (a Gaussian pyramid step, so nothing
@@ -210,9 +270,10 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
         c1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad, [gray.shape[1], gray.shape[0]])
         crop = np.ascontiguousarray(gray[c0[1]:c1[1], c0[0]:c1[0]])
         small = cv2.pyrDown(crop)
+        small_planes = None if planes is None else cv2.pyrDown(np.ascontiguousarray(planes[c0[1]:c1[1], c0[0]:c1[0]]))
         # pyrDown: small pixel (i, j) is the 5-tap mean centred on crop pixel (2i, 2j)
         T = np.array([[0.5, 0, -0.5 * c0[0]], [0, 0.5, -0.5 * c0[1]], [0, 0, 1.0]])
-        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1)
+        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1, small_planes)
     d = 1.0 / ppm
     xs = np.arange(x0, x1 + 1e-9, d)
     ys = np.arange(y0, y1 + 1e-9, d)
@@ -226,7 +287,12 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     gy = np.gradient(img, d, axis=1)
     # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
     # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
-    return Raster(xs, ys, gx, gy, _noise(gy), ppm, _step_edges(img))
+    colour = None
+    if planes is not None:
+        pl = cv2.warpPerspective(planes, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
+        colour = _colour(cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8), d)
+    return Raster(xs, ys, gx, gy, _noise(gy), ppm, _step_edges(img), colour=colour)
 
 
 def _noise(gy: np.ndarray) -> float:
@@ -245,6 +311,25 @@ def full_noise(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float
                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
     return _noise(np.gradient(img, d, axis=0))
+
+
+def full_colour(planes: np.ndarray | None, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float,
+                y1: float) -> tuple[np.ndarray, float] | None:
+    """The colour axis and its gradient noise at the photo's full resolution over a blade-frame
+    band (for a ribbon, as ``full_noise``), or None for a grey photo."""
+    if planes is None:
+        return None
+    d = 1.0 / ppm
+    xs = np.arange(x0, x1 + 1e-9, d)
+    ys = np.arange(y0, y1 + 1e-9, d)
+    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    pl = cv2.warpPerspective(planes, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
+    pl = cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8)
+    axis = colour_axis(pl, d)
+    if axis is None:
+        return None
+    return axis, _colour(pl, d, axis).noise
 
 
 def _smooth_slope(y: np.ndarray, x: np.ndarray, ppm: float) -> np.ndarray:
@@ -408,6 +493,7 @@ def edge_search(
     open_tip: bool = False,
     near: tuple[np.ndarray, np.ndarray] | None = None,
     inner_rule: bool = False,
+    planes: np.ndarray | None = None,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
 
@@ -427,6 +513,16 @@ def edge_search(
     ``inner_rule``: the supports rebuilt at a traced curve's slope (``EdgeSearch.at_slope``) deny a
     point with a clear parallel edge inside it (``_inner_copy``) on this raster too, as a ribbon's
     always do: for a curve whose wall's far edge looks like its face edge (a track's groove).
+
+    ``planes``: the photo's chroma (``chroma``; None for a grey photo). Where the table shows
+    through (beyond ``split_x``, the open tip) the face's edge against it may be of the table's
+    brightness but not its colour, and have no grey edge: there, where no wall shows under the
+    path even with the camera's error, the colour edge across it (``colour_axis``, in its own
+    noise units) supports the path as a grey one would. Where a wall shows, the colour step is
+    the wall's far edge against the table (the face and its wall are one metal), not the face's
+    edge. (Counted wherever the wall is hidden, also off the through stretches, it gained two
+    double edges at 27 degrees but lost a 40-degree track and took a 40-degree double edge's
+    path onto its walls' far edges, 0.22 -> 1.70 mm.)
     """
     x0, x1 = x_range if x_range is not None else (0.0, blank.length)
     size = (gray.shape[1], gray.shape[0])
@@ -453,7 +549,7 @@ def edge_search(
     hi = band[1] + (reach if out > 0 else 0.0) + 4.0 / ppm
     slope0 = None
     if near is None:
-        ras = rectify(gray, H, ppm, x0, x1, lo, hi)
+        ras = rectify(gray, H, ppm, x0, x1, lo, hi, planes)
         yabs = ras.y[None, :]
     else:
         xs = np.arange(x0, x1 + 1e-9, 1.0 / ppm)
@@ -465,7 +561,8 @@ def edge_search(
         outwards = CORRIDOR_PX / ppm + wall0 + 4.0 / ppm
         inwards = CORRIDOR_PX / ppm + wall0 + WALL_ERR_FRAC * float(np.max(norm)) + 4.0 / ppm
         span = (-outwards, inwards) if out < 0 else (-inwards, outwards)
-        ras = ribbon(gray, H, ppm, xs, centre, span, full_noise(gray, H, ppm, x0, x1, lo, hi))
+        ras = ribbon(gray, H, ppm, xs, centre, span, full_noise(gray, H, ppm, x0, x1, lo, hi), planes,
+                     full_colour(planes, H, ppm, x0, x1, lo, hi))
         yabs = centre[:, None] + ras.y[None, :]
     C, R = ras.gx.shape
     d = 1.0 / ras.ppm
@@ -493,6 +590,9 @@ def edge_search(
     K = int(np.floor(MAX_SLOPE + 1e-9)) if near is None else RIBBON_RISE
     shifts = np.arange(-K, K + 1)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
+    col = ras.colour
+    if col is not None:
+        col_along = (np.abs(col.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(col.gy)) & col.step
 
     def build(slope: np.ndarray | None) -> tuple[dict, np.ndarray]:
         """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
@@ -528,6 +628,17 @@ def edge_search(
             lo_far = np.where(out > 0, np.maximum(ws - FAR_PX, FAR_GAP_ROWS), ws - FAR_PX)
             hi_far = np.where(out > 0, ws + FAR_PX, np.minimum(ws + FAR_PX, -FAR_GAP_ROWS))
             bonus = WALL_BONUS * np.where(visible[:, None], _window_max(far, lo_far, hi_far, rs), 0.0)
+            tinted = None
+            if col is not None:
+                # the colour edge across the path, as the grey one (its crest, a step along the path)
+                ca = np.abs(col.gy - m * col.gx) / np.sqrt(1 + m * m)
+                ccrest = np.zeros_like(ca, bool)
+                ccrest[:, 1:-1] = (ca[:, 1:-1] >= ca[:, :-2]) & (ca[:, 1:-1] >= ca[:, 2:])
+                # only where the table shows through, and the wall stays hidden even with the camera's
+                # error (beside a wall, the colour step is the wall's far edge against the table)
+                hidden = out * wall + WALL_ERR_FRAC * np.hypot(Dx, Dy) <= WALL_MIN_PX / ppm
+                tinted = np.where(ccrest[:, rs] & col_along[:, rs] & (hidden & through)[:, None],
+                                  np.minimum(ca[:, rs] / col.noise, SUPPORT_CAP), 0.0)
             shadowed = None
             if slope is not None and (near is not None or inner_rule):
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])
@@ -538,6 +649,8 @@ def edge_search(
                 # Where the wall shows, the face edge is against the wall, whose shade is anything.
                 s = np.where((visible | through)[:, None], np.abs(toward), np.clip(pol * toward, 0, None))
                 s = np.minimum(s, SUPPORT_CAP)
+                if tinted is not None:
+                    s = np.maximum(s, tinted)
                 s = s + np.where(s >= NEAR_MIN_SNR, bonus, 0.0)
                 if shadowed is not None:
                     s = np.where(shadowed, 0.0, s)

@@ -124,3 +124,61 @@ def test_a_lone_edge_is_not_credited_as_its_own_walls_far_edge(monkeypatch):
     assert best_flat_support() <= SUPPORT_CAP + 1e-6
     monkeypatch.setattr(trace, "FAR_GAP_ROWS", 0)  # the window reaching the path: the edge counted twice
     assert best_flat_support() > 1.5 * SUPPORT_CAP
+
+
+def _frontal_track_photo(face_bgr, table_bgr, edge_y=5.0):
+    """A TRK-B's blade seen frontally at ~16 px/mm (walls hidden there): the face above y = ``edge_y`` mm, what lies
+    below it (the table through the groove) in another colour, blurred and noisy like a photo."""
+    b = seeded_blanks()["TRK-B"]
+    w, h, f = 1600, 1200, 1500.0
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    H = K @ np.column_stack([[1.0, 0, 0], [0, -1.0, 0], [-24.0, 5.0, 95.0]])  # looking straight at x = 24-29 mm
+    ys, xs = np.mgrid[0:h, 0:w]
+    mm = apply_h(np.linalg.inv(H), np.column_stack([xs.ravel(), ys.ravel()]).astype(float)).reshape(h, w, 2)
+    face = (mm[..., 1] > edge_y)[..., None]
+    img = np.where(face, np.array(face_bgr, np.float32), np.array(table_bgr, np.float32))
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)
+    img += np.random.default_rng(1).normal(0, 2, img.shape).astype(np.float32)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    ppm = float(np.hypot(*(apply_h(H, np.array([[1.0, 3.0]])) - apply_h(H, np.array([[0.0, 3.0]])))[0]))
+    return b, img, H, ppm
+
+
+def _edge_support(b, img, H, ppm, planes, x_mm, edge_y=5.0):
+    """The best support of a flat path on the edge at ``x_mm`` (beyond the division: through)."""
+    es = edge_search(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32), H, ppm, b, curve_band(b, "upper"),
+                     face_side(b, "upper"), b.thickness - b.rib_thickness, split_x=b.division,
+                     depth_beyond=b.thickness, planes=planes)
+    es = es.at_slope(np.full(len(es.raster.x), edge_y))  # the second pass, walls at the edge's slope
+    c = int(np.argmin(np.abs(es.raster.x - x_mm)))
+    near = np.abs(es.raster.y - edge_y) <= 1.0 / es.raster.ppm
+    k = len(es.shifts) // 2
+    return max(float(es.S[p][k, c, near].max()) for p in (1.0, -1.0))
+
+
+def test_a_face_edge_of_the_tables_brightness_but_not_its_colour_is_seen_in_colour():
+    # beyond a track's division the face (BGR 66, 97, 128: grey 102.7) against the table (95, 100,
+    # 110: grey 102.4), as in a development photo: no grey edge, a clear colour one
+    b, img, H, ppm = _frontal_track_photo((66, 97, 128), (95, 100, 110))
+    grey_only = _edge_support(b, img, H, ppm, None, 29.0)
+    coloured = _edge_support(b, img, H, ppm, trace.chroma(img), 29.0)
+    assert grey_only < 3.0
+    assert coloured >= 6.0
+    # before the division the groove's floor lies there, not the table: colour is not looked at
+    assert _edge_support(b, img, H, ppm, trace.chroma(img), 25.0) < 3.0
+
+
+def test_a_grey_photo_is_traced_as_before():
+    # a photo with no colour (B = G = R) has flat chroma: the supports are the grey ones, exactly
+    b, img, H, ppm = _frontal_track_photo((150, 150, 150), (70, 70, 70))
+    img[..., 1] = img[..., 2] = img[..., 0]
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    assert trace.chroma(gray) is None
+    args = (gray, H, ppm, b, curve_band(b, "upper"), face_side(b, "upper"), b.thickness - b.rib_thickness)
+    plain = edge_search(*args, split_x=b.division, depth_beyond=b.thickness)
+    tinted = edge_search(*args, split_x=b.division, depth_beyond=b.thickness, planes=trace.chroma(img))
+    assert tinted.raster.colour is None
+    for pol in (1.0, -1.0):
+        assert np.array_equal(plain.S[pol], tinted.S[pol])
+        assert np.array_equal(plain.at_slope(np.full(len(plain.raster.x), 5.0)).S[pol],
+                              tinted.at_slope(np.full(len(tinted.raster.x), 5.0)).S[pol])
