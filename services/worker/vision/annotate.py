@@ -70,7 +70,6 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
     colour the trace also sees (a face edge of the table's brightness but not its colour).
     """
     from services.worker.vision.autocurves import find_code_edge, trace_curves
-    from services.worker.vision.trace import chroma
 
     H = homography(blade_frame(blank), corners_array(cr.corners))
     curves, info, coarse = {}, {}, {}
@@ -80,7 +79,7 @@ def _auto_curves(gray: np.ndarray, annotations: Annotations, blank: BlankSpec, c
             _, edge_mm, meta = find_code_edge(gray, blank, cr.corners, name)
             found[name] = (edge_mm, {"method": "code", **meta})
     else:
-        found = trace_curves(gray, blank, cr.corners, coarse, None if image is None else chroma(image))
+        found = trace_curves(gray, blank, cr.corners, coarse, image if image is not None and image.ndim == 3 else None)
     # a found curve lies on the blade (a trace's ends carried along its slope may leave it)
     found = {n: (_on_blade(mm, blank), meta) for n, (mm, meta) in found.items()}
     # a traced curve is checked against its snap as the halved trace was (what the check was measured on)

@@ -227,7 +227,7 @@ def wall_depth(blank: BlankSpec) -> float:
 
 
 def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], split: float | None,
-               planes: np.ndarray | None = None) -> dict:
+               bgr: np.ndarray | None = None) -> dict:
     """The curves, name -> Trace, with one polarity for the whole key. Beyond ``split`` (a
     track's division) the groove goes through: its walls are the blade's whole thickness and
     what shows through it is the table, so either polarity counts there.
@@ -239,7 +239,7 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
     track = blank.cut is Cut.track
     searches = {n: edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n),
                                wall_depth(blank), x_range, split, blank.thickness, open_tip=track, inner_rule=track,
-                               planes=planes)
+                               bgr=bgr)
                 for n in blank.cut.curves}
     # The walls depend on the edge's slope, which a path's step (0 or 1 row per column on a
     # flank of slope 0.6) does not give: traced once with the walls at the step, then again
@@ -257,7 +257,7 @@ def _trace_all(gray, H, ppm, blank: BlankSpec, x_range: tuple[float, float], spl
         for n, t in second.items():
             fine = edge_search(gray, H, ppm, blank, curve_band(blank, n), face_side(blank, n), wall_depth(blank),
                                x_range, split, blank.thickness, open_tip=blank.cut is Cut.track, near=(t.x, t.y),
-                               planes=planes)
+                               bgr=bgr)
             pol = t.polarities if t.polarities is not None else np.full(len(t.x), t.polarity)
             pol = np.where(np.interp(fine.raster.x, t.x, pol) >= 0, 1.0, -1.0)
             t.y = np.interp(t.x, fine.raster.x, fine.solve_near(pol))
@@ -464,7 +464,7 @@ def _extend_to_ends(x: np.ndarray, y: np.ndarray, length: float, ds: float, smoo
 
 
 def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
-                 coarse: dict | None = None, planes: np.ndarray | None = None) -> dict[str, tuple[np.ndarray, dict]]:
+                 coarse: dict | None = None, bgr: np.ndarray | None = None) -> dict[str, tuple[np.ndarray, dict]]:
     """Every curve of ``blank`` traced without a code: name -> ((n, 2) mm edge, info).
 
     All the curves of a key share one polarity (the face is brighter, or darker, than what lies
@@ -476,7 +476,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     x of the lead, SNR units, of the best path over any path clearly off it there),
     ``confidence`` 0..1, ``polarity`` (per section). ``coarse``: a dict to fill with each curve's
     halved-raster trace (n, 2) mm (the curve itself on a photo traced at full resolution).
-    ``planes``: the photo's chroma (``trace.chroma``), for face edges seen in colour only.
+    ``bgr``: the photo in colour (BGR), for face edges seen in colour only (``trace.edge_search``).
     """
     H = homography(blade_frame(blank), corners_array(corners))
     ppm = px_per_mm(H, blank)
@@ -484,7 +484,7 @@ def trace_curves(gray: np.ndarray, blank: BlankSpec, corners: dict,
     split = None
     if blank.cut is Cut.track and blank.division is not None and end < blank.division < blank.length - end:
         split = blank.division
-    sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split, planes)]
+    sections = [_trace_all(gray, H, ppm, blank, (end, blank.length - end), split, bgr)]
     # (for the ends' choice a profile every 16 px is enough: 20 ms per 12 MP photo, not 75)
     noise = gradient_noise(gray, H, blank, ppm, 16.0) if blank.cut is Cut.track else 0.0
     out = {}

@@ -189,6 +189,20 @@ def chroma(image: np.ndarray) -> np.ndarray | None:
     return np.ascontiguousarray(ycc[..., 1:], dtype=np.float32)
 
 
+def _chroma_box(bgr: np.ndarray, pts: np.ndarray, pad: int = 8) -> tuple[np.ndarray | None, np.ndarray]:
+    """The chroma of the photo's box around points ``pts`` (n, 2) px (padded), and the box's
+    corner (x, y) px: converting only what a raster samples (the whole 12 MP photo takes 0.3 s)."""
+    c0 = np.maximum(np.floor(pts.min(axis=0)).astype(int) - pad, 0)
+    c1 = np.minimum(np.ceil(pts.max(axis=0)).astype(int) + pad, [bgr.shape[1], bgr.shape[0]])
+    c1 = np.maximum(c1, c0 + 1)
+    return chroma(bgr[c0[1]:c1[1], c0[0]:c1[0]]), c0
+
+
+def _shift(c0: np.ndarray) -> np.ndarray:
+    """The 3x3 map from photo px to px of a box cornered at ``c0``."""
+    return np.array([[1.0, 0, -c0[0]], [0, 1.0, -c0[1]], [0, 0, 1.0]])
+
+
 def colour_axis(planes: np.ndarray, d: float) -> np.ndarray | None:
     """The colour axis of rectified, smoothed chroma ``planes`` (C, R, 2) (``d`` mm per row):
     each channel in units of its own gradient noise, the direction of their largest joint
@@ -229,13 +243,13 @@ def _step_edges(img: np.ndarray) -> np.ndarray:
 
 
 def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: np.ndarray,
-           span: tuple[float, float], noise: float, planes: np.ndarray | None = None,
+           span: tuple[float, float], noise: float, bgr: np.ndarray | None = None,
            colour: tuple[np.ndarray, float] | None = None) -> Raster:
     """The photo at its full resolution in a ribbon along a path ``centre`` (C,) mm at ``x``: row i
     of column j is the blade point (x[j], centre[j] + y[i]), y from ``span[0]`` to ``span[1]`` mm
     (a pixel apart, 0 among them). Its gradients are the blade frame's (the ribbon is sheared along the path's slope);
     ``noise`` is the full-resolution gradient noise (a ribbon along an edge is mostly edge);
-    ``planes`` the photo's chroma, and ``colour`` its full-resolution axis and noise (``full_colour``)."""
+    ``bgr`` the photo in colour, and ``colour`` its full-resolution axis and noise (``full_colour``)."""
     d = 1.0 / ppm
     offs = np.arange(np.ceil(span[0] / d - 1e-9), np.floor(span[1] / d + 1e-9) + 1) * d
     pts = np.column_stack([np.repeat(x, len(offs)), (centre[:, None] + offs[None, :]).ravel()])
@@ -248,16 +262,19 @@ def ribbon(gray: np.ndarray, H: np.ndarray, ppm: float, x: np.ndarray, centre: n
     slope = np.gradient(centre, x) if len(x) > 1 else np.zeros(len(x))
     gx = along - slope[:, None] * gy  # d/dx at fixed y = d/dx along the ribbon - the path's slope x d/dy
     col = None
-    if planes is not None and colour is not None:
-        pl = cv2.remap(planes, px[..., 0], px[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    planes, c0 = (None, None) if bgr is None or colour is None else _chroma_box(bgr, px.reshape(-1, 2))
+    if planes is not None:
+        pl = cv2.remap(planes, px[..., 0] - np.float32(c0[0]), px[..., 1] - np.float32(c0[1]), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
         c = _colour(cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8), d, colour[0])
         col = Colour(c.gx - slope[:, None] * c.gy, c.gy, colour[1], c.step)
     return Raster(x, offs, gx, gy, noise, ppm, _step_edges(img), centre, col)
 
 
 def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float,
-            planes: np.ndarray | None = None) -> Raster:
+            bgr: np.ndarray | None = None) -> Raster:
     """Sample the photo on a blade-frame grid, a pixel apart both ways, smoothed by ~1 px.
+    ``bgr``: the photo in colour (as ``gray``), whose chroma is sampled too (``Raster.colour``).
 
     A photo sharper than ``MAX_TRACE_PPM`` is first halved (a Gaussian pyramid step, so nothing
     aliases): a path a pixel off is snapped to the edge afterwards anyway, and the halved raster
@@ -270,10 +287,10 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
         c1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad, [gray.shape[1], gray.shape[0]])
         crop = np.ascontiguousarray(gray[c0[1]:c1[1], c0[0]:c1[0]])
         small = cv2.pyrDown(crop)
-        small_planes = None if planes is None else cv2.pyrDown(np.ascontiguousarray(planes[c0[1]:c1[1], c0[0]:c1[0]]))
+        small_bgr = None if bgr is None else cv2.pyrDown(np.ascontiguousarray(bgr[c0[1]:c1[1], c0[0]:c1[0]]))
         # pyrDown: small pixel (i, j) is the 5-tap mean centred on crop pixel (2i, 2j)
         T = np.array([[0.5, 0, -0.5 * c0[0]], [0, 0.5, -0.5 * c0[1]], [0, 0, 1.0]])
-        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1, small_planes)
+        return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1, small_bgr)
     d = 1.0 / ppm
     xs = np.arange(x0, x1 + 1e-9, d)
     ys = np.arange(y0, y1 + 1e-9, d)
@@ -288,8 +305,9 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
     # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
     colour = None
+    planes, c0 = (None, None) if bgr is None else _chroma_box(bgr, apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
     if planes is not None:
-        pl = cv2.warpPerspective(planes, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        pl = cv2.warpPerspective(planes, _shift(c0) @ M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
         colour = _colour(cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8), d)
     return Raster(xs, ys, gx, gy, _noise(gy), ppm, _step_edges(img), colour=colour)
@@ -313,17 +331,20 @@ def full_noise(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float
     return _noise(np.gradient(img, d, axis=0))
 
 
-def full_colour(planes: np.ndarray | None, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float,
+def full_colour(bgr: np.ndarray | None, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float,
                 y1: float) -> tuple[np.ndarray, float] | None:
     """The colour axis and its gradient noise at the photo's full resolution over a blade-frame
     band (for a ribbon, as ``full_noise``), or None for a grey photo."""
+    if bgr is None:
+        return None
+    planes, c0 = _chroma_box(bgr, apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
     if planes is None:
         return None
     d = 1.0 / ppm
     xs = np.arange(x0, x1 + 1e-9, d)
     ys = np.arange(y0, y1 + 1e-9, d)
     M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
-    pl = cv2.warpPerspective(planes, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    pl = cv2.warpPerspective(planes, _shift(c0) @ M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
     pl = cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8)
     axis = colour_axis(pl, d)
@@ -493,7 +514,7 @@ def edge_search(
     open_tip: bool = False,
     near: tuple[np.ndarray, np.ndarray] | None = None,
     inner_rule: bool = False,
-    planes: np.ndarray | None = None,
+    bgr: np.ndarray | None = None,
 ) -> EdgeSearch:
     """Prepare the search for a face edge y(x) within ``band`` (y0, y1) mm.
 
@@ -514,7 +535,7 @@ def edge_search(
     point with a clear parallel edge inside it (``_inner_copy``) on this raster too, as a ribbon's
     always do: for a curve whose wall's far edge looks like its face edge (a track's groove).
 
-    ``planes``: the photo's chroma (``chroma``; None for a grey photo). Where the table shows
+    ``bgr``: the photo in colour (None: a grey photo, or not looked at). Where the table shows
     through (beyond ``split_x``, the open tip) the face's edge against it may be of the table's
     brightness but not its colour, and have no grey edge: there, where no wall shows under the
     path even with the camera's error, the colour edge across it (``colour_axis``, in its own
@@ -526,6 +547,8 @@ def edge_search(
     """
     x0, x1 = x_range if x_range is not None else (0.0, blank.length)
     size = (gray.shape[1], gray.shape[0])
+    if split_x is None and not open_tip:
+        bgr = None  # the colour counts only where the table shows through: nothing to sample it for
     # The wall's far edge, per column, as a displacement of the curve (mm): the parallax of depth.
     xc = np.linspace(x0, x1, 24)
     mid = np.column_stack([xc, np.full_like(xc, 0.5 * (band[0] + band[1]))])
@@ -549,7 +572,7 @@ def edge_search(
     hi = band[1] + (reach if out > 0 else 0.0) + 4.0 / ppm
     slope0 = None
     if near is None:
-        ras = rectify(gray, H, ppm, x0, x1, lo, hi, planes)
+        ras = rectify(gray, H, ppm, x0, x1, lo, hi, bgr)
         yabs = ras.y[None, :]
     else:
         xs = np.arange(x0, x1 + 1e-9, 1.0 / ppm)
@@ -561,8 +584,8 @@ def edge_search(
         outwards = CORRIDOR_PX / ppm + wall0 + 4.0 / ppm
         inwards = CORRIDOR_PX / ppm + wall0 + WALL_ERR_FRAC * float(np.max(norm)) + 4.0 / ppm
         span = (-outwards, inwards) if out < 0 else (-inwards, outwards)
-        ras = ribbon(gray, H, ppm, xs, centre, span, full_noise(gray, H, ppm, x0, x1, lo, hi), planes,
-                     full_colour(planes, H, ppm, x0, x1, lo, hi))
+        ras = ribbon(gray, H, ppm, xs, centre, span, full_noise(gray, H, ppm, x0, x1, lo, hi), bgr,
+                     full_colour(bgr, H, ppm, x0, x1, lo, hi))
         yabs = centre[:, None] + ras.y[None, :]
     C, R = ras.gx.shape
     d = 1.0 / ras.ppm
@@ -591,6 +614,7 @@ def edge_search(
     shifts = np.arange(-K, K + 1)
     steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
     col = ras.colour
+    cs = int(np.argmax(through)) if through.any() else C  # the through columns: x beyond a threshold
     if col is not None:
         col_along = (np.abs(col.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(col.gy)) & col.step
 
@@ -629,16 +653,23 @@ def edge_search(
             hi_far = np.where(out > 0, ws + FAR_PX, np.minimum(ws + FAR_PX, -FAR_GAP_ROWS))
             bonus = WALL_BONUS * np.where(visible[:, None], _window_max(far, lo_far, hi_far, rs), 0.0)
             tinted = None
-            if col is not None:
-                # the colour edge across the path, as the grey one (its crest, a step along the path)
-                ca = np.abs(col.gy - m * col.gx) / np.sqrt(1 + m * m)
+            if col is not None and cs < C:
+                # the colour edge across the path, as the grey one (its crest, a step along the path),
+                # only where the table shows through (the columns from ``cs`` on), and where the wall
+                # stays hidden even with the camera's error (beside a wall, the colour step is the
+                # wall's far edge against the table)
+                t = slice(cs, C)
+                ca = np.abs(col.gy[t] - m[t] * col.gx[t]) / np.sqrt(1 + m[t] * m[t])
                 ccrest = np.zeros_like(ca, bool)
                 ccrest[:, 1:-1] = (ca[:, 1:-1] >= ca[:, :-2]) & (ca[:, 1:-1] >= ca[:, 2:])
-                # only where the table shows through, and the wall stays hidden even with the camera's
-                # error (beside a wall, the colour step is the wall's far edge against the table)
-                hidden = out * wall + WALL_ERR_FRAC * np.hypot(Dx, Dy) <= WALL_MIN_PX / ppm
-                tinted = np.where(ccrest[:, rs] & col_along[:, rs] & (hidden & through)[:, None],
-                                  np.minimum(ca[:, rs] / col.noise, SUPPORT_CAP), 0.0)
+                hidden = (out * wall + WALL_ERR_FRAC * np.hypot(Dx, Dy) <= WALL_MIN_PX / ppm)[t]
+                tinted = np.zeros((C, rs.stop - rs.start), np.float32)
+                tinted[t] = np.where(ccrest[:, rs] & col_along[t, rs] & hidden[:, None],
+                                     np.minimum(ca[:, rs] / col.noise, SUPPORT_CAP), 0.0)
+                # where the colour edge is the clearer, the path's sub-row place is its crest's
+                # (|gradient| A in grey units: the colour edge's SNR times the grey noise)
+                wins = hidden[:, None] & (ca / col.noise > a[t] / ras.noise)
+                A[k][t] = np.where(wins, ca * (ras.noise / col.noise), a[t])
             shadowed = None
             if slope is not None and (near is not None or inner_rule):
                 reach = np.maximum(np.ceil((np.abs(wall) + WALL_ERR_FRAC * np.hypot(Dx, Dy)) / d), INNER_PX[1])

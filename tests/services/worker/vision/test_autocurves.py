@@ -245,7 +245,7 @@ def _fabricated_traces(monkeypatch, first_shift_px, bend_px: float = 0.0, blank:
     corners = {"O": (100.0, 100.0), "P": (100.0 + 20 * blank.length, 100.0),
                "R": (100.0 + 20 * blank.length, 100.0 + 20 * blank.width), "Q": (100.0, 100.0 + 20 * blank.width)}
 
-    def fake(gray, H, ppm, blank, x_range, split, planes=None):
+    def fake(gray, H, ppm, blank, x_range, split, bgr=None):
         x = np.arange(x_range[0], x_range[1], 1.0 / ppm)
         out = {}
         for n in blank.cut.curves:

@@ -144,11 +144,11 @@ def _frontal_track_photo(face_bgr, table_bgr, edge_y=5.0):
     return b, img, H, ppm
 
 
-def _edge_support(b, img, H, ppm, planes, x_mm, edge_y=5.0):
+def _edge_support(b, img, H, ppm, bgr, x_mm, edge_y=5.0):
     """The best support of a flat path on the edge at ``x_mm`` (beyond the division: through)."""
     es = edge_search(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32), H, ppm, b, curve_band(b, "upper"),
                      face_side(b, "upper"), b.thickness - b.rib_thickness, split_x=b.division,
-                     depth_beyond=b.thickness, planes=planes)
+                     depth_beyond=b.thickness, bgr=bgr)
     es = es.at_slope(np.full(len(es.raster.x), edge_y))  # the second pass, walls at the edge's slope
     c = int(np.argmin(np.abs(es.raster.x - x_mm)))
     near = np.abs(es.raster.y - edge_y) <= 1.0 / es.raster.ppm
@@ -161,11 +161,11 @@ def test_a_face_edge_of_the_tables_brightness_but_not_its_colour_is_seen_in_colo
     # 110: grey 102.4), as in a development photo: no grey edge, a clear colour one
     b, img, H, ppm = _frontal_track_photo((66, 97, 128), (95, 100, 110))
     grey_only = _edge_support(b, img, H, ppm, None, 29.0)
-    coloured = _edge_support(b, img, H, ppm, trace.chroma(img), 29.0)
+    coloured = _edge_support(b, img, H, ppm, img, 29.0)
     assert grey_only < 3.0
     assert coloured >= 6.0
     # before the division the groove's floor lies there, not the table: colour is not looked at
-    assert _edge_support(b, img, H, ppm, trace.chroma(img), 25.0) < 3.0
+    assert _edge_support(b, img, H, ppm, img, 25.0) < 3.0
 
 
 def test_a_grey_photo_is_traced_as_before():
@@ -176,7 +176,7 @@ def test_a_grey_photo_is_traced_as_before():
     assert trace.chroma(gray) is None
     args = (gray, H, ppm, b, curve_band(b, "upper"), face_side(b, "upper"), b.thickness - b.rib_thickness)
     plain = edge_search(*args, split_x=b.division, depth_beyond=b.thickness)
-    tinted = edge_search(*args, split_x=b.division, depth_beyond=b.thickness, planes=trace.chroma(img))
+    tinted = edge_search(*args, split_x=b.division, depth_beyond=b.thickness, bgr=img)
     assert tinted.raster.colour is None
     for pol in (1.0, -1.0):
         assert np.array_equal(plain.S[pol], tinted.S[pol])
