@@ -53,6 +53,7 @@ GROOVE_PX = 5.0  # edge rows across the middle of a track blade (px per WORK_SID
 PRUNE = 120  # (a0, a1) pairs per strip kept for the full score
 CONTRAST_GREY = 30.0
 SIZE_PRIOR = 0.3  # a larger outline explains more of the photo (small boxes fit any clutter)  # a colour difference (grey levels, Euclidean in BGR) that counts fully
+END_TOLERANT = 0.5  # share of a rescored outline's score read with its ends as tolerant as the search's
 REFIT_REACH = 0.25  # of the blade's width: how far from a hypothesis' edge the rescore seeks its line
 REFIT_TURN_DEG = 2.0  # ... and how far turned
 REFIT_MIN = 0.15  # of the blade's length: the least run of edge pixels the refit line must hold
@@ -166,6 +167,7 @@ class _Strip:
             eb[out] = 0
             ea[out] = 0
         eb = cv2.dilate(eb, np.ones((3, 1), np.uint8))  # +-1 row
+        self._ea = ea  # undilated: ``_tolerant`` reads the ends again with another tolerance
         ea = cv2.dilate(ea, np.ones((1, 3), np.uint8))  # +-1 column
         eb_wide = cv2.dilate(eb, np.ones((5, 1), np.uint8))  # the far edge under perspective
         # cumulative sums from integral images (one pass each): along rows, along columns
@@ -220,6 +222,16 @@ class _Strip:
 
     def to_image(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self.p0 + (self.amin + np.asarray(a, float))[..., None] * self.u + np.asarray(b, float)[..., None] * self.n
+
+
+def _tolerant(s: _Strip, cols: int) -> _Strip:
+    """The same strip with its edges across it (a tip's, a shoulder's) read within ``cols``
+    columns instead of one: a view sharing every other integral."""
+    f = object.__new__(_Strip)
+    f.__dict__.update(s.__dict__)
+    ia = cv2.integral(cv2.dilate(s._ea, np.ones((1, 2 * cols + 1), np.uint8)), sdepth=cv2.CV_64F)
+    f.ca = ia[:, 1:] - ia[:, :-1]
+    return f
 
 
 def _flip(s: _Strip) -> _Strip:
@@ -493,6 +505,16 @@ def rescore(small: np.ndarray, blank: BlankSpec, h: BladeHypothesis, scale: floa
     if not found:
         return h
     sc, a0, a1, wb, parts = found[0]
+    # where the box is, at this resolution's pixel; how good it is, also as the search saw it:
+    # read along single columns here, a tip or shoulder skewed by perspective or a line a degree
+    # off misses most of its edge, where a crisp clutter's end (a ruler's, a paper's) does not
+    cols = int(round(scale))
+    if cols > 1:
+        ln1 = a1 - a0
+        again = score_strip(_tolerant(st, cols), m, ln1, ln1 + 0.5, keep=1, tips=(a1, a1 + 0.5), step=1.0,
+                            ratios=np.array([ln1 / (m.ratio * wb)]))
+        if again:
+            sc = (1 - END_TOLERANT) * sc + END_TOLERANT * again[0][0]
     return _hypothesis(st, sc, a0, a1, wb, parts)
 
 

@@ -145,3 +145,27 @@ def test_a_track_blades_groove_counts_and_a_plain_strip_has_none():
     plain = [h for h in found if h.quad[:, 1].min() > 120]  # outlines on the ruler's end
     assert plain and all(h.parts["groove"] < 0.2 for h in plain)
     assert bladefind.search(small, seeded_blanks()["KW1"], top=1)[0].parts["groove"] == 0.0
+
+
+def _end_strip(skew: float) -> bladefind._Strip:
+    """A strip along y = 100 of an 800 px photo whose bright box above the line ends in an edge
+    across it at x = 400, skewed by ``skew`` (px along per px across, as perspective shows a tip)."""
+    img = np.full((240, 800, 3), 60, np.float32)
+    poly = np.array([[100, 100], [400, 100], [400 + skew * 60, 40], [100, 40]], np.float32)
+    cv2.fillPoly(img, [np.round(poly * 16).astype(np.int32)], (200, 200, 200), lineType=cv2.LINE_AA, shift=4)
+    gray, cap = bladefind._grey_cap(img)
+    return bladefind._Strip(img, gray, np.array([0.0, 100.0]), np.array([1.0, 0.0]), np.array([0.0, -1.0]), 80, cap)
+
+
+def test_a_rescored_end_read_tolerantly_keeps_a_skewed_tip_and_a_square_one_alike():
+    # along single columns a tip skewed by perspective shows little of its edge at 800 px; read
+    # within the columns the search's pixel spans there, most of it (a square tip: all, either way)
+    a, b0, b1 = np.array([400.0]), np.array([0.15 * 60]), np.array([0.75 * 60])
+    square, skewed = _end_strip(0.0), _end_strip(0.12)
+    one = float(skewed.col_mean(a, b0, b1)[0])
+    tol = float(bladefind._tolerant(skewed, 2).col_mean(a, b0, b1)[0])
+    assert tol > 1.5 * one
+    assert float(bladefind._tolerant(square, 2).col_mean(a, b0, b1)[0]) == pytest.approx(
+        float(square.col_mean(a, b0, b1)[0]), abs=0.05)
+    # the view shares every other integral: the edges along it read the same
+    assert np.array_equal(bladefind._tolerant(skewed, 2).line(), skewed.line())
