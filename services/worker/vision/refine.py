@@ -36,7 +36,7 @@ from services.worker.vision.edges import (
     read_profiles,
     to_gray,
 )
-from services.worker.vision.walls import back_copy, fit_pose, wall_offsets
+from services.worker.vision.walls import back_copy, wall_offsets
 from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
@@ -86,10 +86,6 @@ RUN_GAP_PX = 20.0  # a line's inliers this far apart along it form separate runs
 RUN_AGREE_PX = 1.0  # ... and a run this far off its strongest run's own line (beyond that line's error) is another edge
 BLUR_REACH_PX = 1.0  # a wall's far edge blurs this far beyond it
 BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
-ANCHOR_MIN_SIGMA_PX = 0.1  # a corner from two lines counts in the camera fit at most this sure (the lines' own fits understate it)
-ACROSS_SIGMA_PX = 0.1  # ... and a corner projected onto a trusted line is this sure across it
-CAMERA_MAX_Z = 3.0  # the camera fit must explain every anchoring corner within this many of its sigmas
-CAMERA_MIN_MOVE_PX = 0.05  # a camera that moves a projected corner less than this says nothing new: it stays projected
 
 
 def blade_frame(blank: BlankSpec) -> np.ndarray:
@@ -137,7 +133,7 @@ class CornerRefinement:
     moved_px: dict[str, float]
     sigma_px: dict[str, float]
     lines: dict[str, LineReport] = field(default_factory=dict)
-    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "loose" | "projected" | "camera" | "click"
+    mode: dict[str, str] = field(default_factory=dict)  # "intersection" | "loose" | "projected" | "click"
 
 
 # Which way (along each boundary line's profile normal) the face lies.
@@ -314,57 +310,6 @@ def _corner_fit_sigma(fits: dict, c: str, p: np.ndarray) -> float:
     return float(np.sqrt(sum(_corner_sigma(fits[ln], p, fits[ln].spread / 2) ** 2 for ln in LINE_OF[c])))
 
 
-def _camera_corners(size, blank, current, modes, fits, clicked):
-    """Corners projected onto their one trusted line (the click's place along it: 1-3 px off, which a
-    steep flank carries into the curve) placed along that line by the camera instead.
-
-    A plane homography has 8 degrees of freedom; a pinhole camera with square pixels, its
-    principal point near the centre and a phone-like focal length has 7 and a prior: the blank's
-    rectangle seen by it is fixed by the corners that two lines each pin down, the open corners'
-    lines, the clicks (with their sigma) and the blank's length and width. So the camera weighs
-    each click along its line against the rest of the outline (a nearly frontal view fixes it
-    well, a tilted one, where the principal point's spread matters, less). The fit needs two
-    corners from two trusted lines each and must explain them within their errors (otherwise a
-    line is on another edge and the camera would spread its error); a corner without a trusted
-    line keeps its click (the camera alone would place it: 1-2 px moves either way); a moved
-    corner stays within a projection's reach of its click."""
-    open_ = [c for c in CORNER_NAMES if modes[c] in ("projected", "click")]
-    anchors = [c for c in CORNER_NAMES if modes[c] == "intersection"]
-    if not any(modes[c] == "projected" for c in open_) or len(anchors) < 2:
-        return current, modes
-    H = homography(blade_frame(blank), corners_array(current))
-    idx = {c: i for i, c in enumerate(CORNER_NAMES)}
-    sig = {c: max(ANCHOR_MIN_SIGMA_PX, _corner_fit_sigma(fits, c, np.array(current[c]))) for c in anchors}
-    line = {c: next(f for f in (fits[n] for n in LINE_OF[c]) if f is not None and f.ok).abc
-            for c in open_ if modes[c] == "projected"}
-
-    def residuals(uv):
-        r = []
-        for c in anchors:
-            r.extend((uv[idx[c]] - np.array(current[c])) / sig[c])
-        for c in open_:
-            d = uv[idx[c]] - np.array(clicked[c])
-            if c in line:
-                a, b, cc = line[c]
-                r.append((a * uv[idx[c], 0] + b * uv[idx[c], 1] + cc) / ACROSS_SIGMA_PX)
-                r.append((d @ np.array([-b, a])) / CLICK_SIGMA_PX)
-            else:
-                r.extend(d / CLICK_SIGMA_PX)
-        return np.asarray(r)
-
-    uv = fit_pose(blade_frame(blank), H, size, residuals)
-    if uv is None or any(np.hypot(*(uv[idx[c]] - np.array(current[c]))) > CAMERA_MAX_Z * sig[c] for c in anchors):
-        return current, modes
-    out, how = dict(current), dict(modes)
-    for c, (a, b, cc) in line.items():
-        p = uv[idx[c]]
-        p = p - (a * p[0] + b * p[1] + cc) * np.array([a, b])  # exactly on its trusted line
-        move = np.hypot(*(p - np.array(current[c])))
-        if CAMERA_MIN_MOVE_PX <= move and np.hypot(*(p - np.array(clicked[c]))) <= MAX_PROJECT_MOVE_PX:
-            out[c], how[c] = (float(p[0]), float(p[1])), "camera"
-    return out, how
-
-
 def _within_support(fit: LineFit, p: np.ndarray) -> bool:
     """Whether ``p`` (px, on the line) lies within ``LOOSE_MAX_REACH`` of the line's support
     (its length from the inliers' centre; 0.5 is the support's end)."""
@@ -469,16 +414,14 @@ def refine_corners(
             else:
                 nxt[c], modes[c] = (float(p[0]), float(p[1])), how
         current = nxt
-    current, modes = _camera_corners(gray.shape[::-1], blank, current, modes, fits, clicked)
     refined = {c: current[c] != clicked[c] for c in CORNER_NAMES}
     sigma = {}
     for c in CORNER_NAMES:
         if not refined[c]:
             sigma[c] = float("nan")
             continue
-        if modes[c] in ("projected", "camera"):
-            # along the line the click's error remains, or the camera's, which no edge confirms
-            sigma[c] = CLICK_SIGMA_PX
+        if modes[c] == "projected":
+            sigma[c] = CLICK_SIGMA_PX  # along the line the click's own error remains
             continue
         if modes[c] == "loose":  # the loose lines' scatter (they may be biased), not their rms / sqrt(n)
             loose_rms = [f.rms for f in (fits[n] for n in LINE_OF[c]) if f is not None and not f.ok]

@@ -18,8 +18,6 @@ import numpy as np
 from services.worker.vision.edges import apply_h
 
 PRIOR_FOCAL_FRAC = 0.95  # focal length / image width of a typical phone main camera (~55 deg)
-FOCAL_LOG_SIGMA = np.log(3.0)  # ... and its focal length is within about 3x of that
-PRINCIPAL_SIGMA_FRAC = 0.01  # the principal point's spread about the centre, of the image width (phones' lenses: within ~1 %)
 
 
 def camera_from_homography(
@@ -93,42 +91,3 @@ def wall_offsets(
     px = uvw[:, :2] / uvw[:, 2:3]
     back = apply_h(np.linalg.inv(H), px)
     return np.einsum("ij,ij->i", back - base, normal)
-
-
-def fit_pose(model_mm: np.ndarray, H: np.ndarray, size: tuple[int, int], residuals) -> np.ndarray | None:
-    """Projections (n, 2) px of the face's points ``model_mm`` (n, 2) by the pinhole camera (square
-    pixels) that best explains what is known of them: ``residuals(px)`` maps projections to
-    residuals, each already divided by its sigma.
-
-    The principal point may stray from the centre by ``PRINCIPAL_SIGMA_FRAC`` of the width and the
-    focal length from a phone's by a factor ``exp(FOCAL_LOG_SIGMA)`` (a nearly frontal view does
-    not fix it at all). Started from ``camera_from_homography(H)``; None where the fit fails."""
-    from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
-
-    K, R, t = camera_from_homography(H, size)
-    if np.linalg.det(R) < 0:  # only the face plane (z = 0) is projected: r3's sign is free
-        R = R.copy()
-        R[:, 2] = -R[:, 2]
-    c0 = K[:2, 2]
-    pp_sigma = PRINCIPAL_SIGMA_FRAC * size[0]
-    f0 = np.log(PRIOR_FOCAL_FRAC * size[0])
-    pts = np.column_stack([model_mm, np.zeros(len(model_mm))])
-
-    def project(p):
-        cam = pts @ (Rotation.from_rotvec(p[1:4]).as_matrix() @ R).T + p[4:7]
-        return np.exp(p[0]) * cam[:, :2] / cam[:, 2:3] + p[7:9]
-
-    def cost(p):
-        return np.concatenate([residuals(project(p)), (p[7:9] - c0) / pp_sigma, [(p[0] - f0) / FOCAL_LOG_SIGMA]])
-
-    # the rotation as a turn of the first guess's (a half turn, common face-up, is singular as a vector)
-    p0 = np.concatenate([[np.log(K[0, 0])], np.zeros(3), t, c0])
-    try:
-        sol = least_squares(cost, p0, method="lm", xtol=1e-10, ftol=1e-10)
-    except (ValueError, np.linalg.LinAlgError):
-        return None
-    if not sol.success or not np.all(np.isfinite(sol.x)):
-        return None
-    uv = project(sol.x)
-    return uv if np.all(np.isfinite(uv)) else None

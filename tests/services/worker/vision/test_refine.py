@@ -311,32 +311,3 @@ def test_collinear_runs_keep_the_joint_line():
     px, w = _two_runs(0.0, 20, rng)
     fit = fit_line(px, w, np.arange(len(px)), tol=1.0, rng=rng)
     assert _one_edge(fit, px, w) is fit
-
-
-@pytest.mark.parametrize("off", [2.0, -2.0])
-def test_corners_on_one_line_each_are_placed_by_the_camera_and_the_blanks_proportions(monkeypatch, off):
-    """The upper edge unseen: R and Q rest on one trusted line each (tip, shoulder), their clicks
-    2 px and 0.3 px off along them. A frontal camera sees the blank's rectangle square and at its
-    own length:width, so O and P (two lines each) and the blank's proportions place R and Q
-    along their lines far closer than the clicks; a camera that adds nothing leaves the
-    projection (``test_corner_from_a_loose_line_only_within_its_support``)."""
-    import services.worker.vision.refine as refine
-
-    blank = BLANKS["KW1"]
-    ppm = 28.0
-    L, w = blank.length * ppm, blank.width * ppm
-    truth = {"O": (100.0, 350.0), "P": (100.0 + L, 350.0), "R": (100.0 + L, 350.0 - w), "Q": (100.0, 350.0 - w)}
-    clicks = {**truth, "R": (truth["R"][0], truth["R"][1] + off), "Q": (truth["Q"][0], truth["Q"][1] - 0.3)}
-    fits = {
-        "lower": _line_through(truth["O"], truth["P"], [truth["O"], truth["P"]], 0.1, True, True),
-        "tip": _line_through(truth["P"], truth["R"], [truth["P"], truth["R"]], 0.1, True, True),
-        "shoulder": _line_through(truth["O"], truth["Q"], [truth["O"], truth["Q"]], 0.1, True, True),
-        "upper": None,
-    }
-    monkeypatch.setattr(refine, "trace_line", lambda gray, H, blank, name, *a, **k: (fits[name], 1.0))
-    cr = refine.refine_corners(np.zeros((400, 1000), np.float32), blank, clicks)
-    assert cr.mode["R"] == "camera" and cr.mode["Q"] == "camera"
-    for c in "RQ":
-        assert cr.corners[c][0] == pytest.approx(truth[c][0], abs=1e-6)  # still on its trusted line
-        assert abs(cr.corners[c][1] - truth[c][1]) < 0.25
-    assert cr.sigma_px["R"] == 1.0  # no edge confirms the camera's place: still flagged like a projection

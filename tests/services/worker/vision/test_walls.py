@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from services.worker.vision.edges import apply_h
-from services.worker.vision.walls import back_copy, camera_from_homography, fit_pose, wall_offsets
+from services.worker.vision.walls import back_copy, camera_from_homography, wall_offsets
 
 SIZE = (1600, 1200)
 
@@ -30,14 +30,6 @@ def test_back_copy_is_the_point_below_the_face_seen_by_the_camera_and_agrees_wit
     assert back == pytest.approx(expected, abs=0.02)  # the camera is recovered from H up to its noise
     normal = np.array([[0.0, -1.0], [0.0, 1.0]])
     assert wall_offsets(H, SIZE, 2.0, base, normal) == pytest.approx(np.einsum("ij,ij->i", back - base, normal), abs=1e-9)
-
-
-def test_fit_pose_reproduces_a_cameras_rectangle_from_its_corners():
-    _, _, _, H = _camera(25.0)
-    model = np.array([[0.0, 0.0], [30.0, 0.0], [30.0, 9.0], [0.0, 9.0]])
-    corners = apply_h(H, model)
-    uv = fit_pose(model, H, SIZE, lambda p: ((p - corners) / 0.1).ravel())
-    assert uv is not None and np.abs(uv - corners).max() < 0.01
 
 
 def test_a_given_focal_length_poses_the_camera_exactly_where_the_implied_one_is_not_asked():
