@@ -36,7 +36,7 @@ from services.worker.vision.edges import (
     read_profiles,
     to_gray,
 )
-from services.worker.vision.walls import back_copy, wall_offsets
+from services.worker.vision.walls import wall_offsets
 from shared.schemas.blank import BlankSpec, Cut
 
 CORNER_NAMES = ("O", "P", "R", "Q")
@@ -84,7 +84,6 @@ MERGED_WALL_PX = 6.0  # a visible wall up to this wide merges with the face edge
 AGREE_PX = 1.0  # a gradient peak this close to the modelled face edge marks the same edge
 RUN_GAP_PX = 20.0  # a line's inliers this far apart along it form separate runs ...
 RUN_AGREE_PX = 1.0  # ... and a run this far off its strongest run's own line (beyond that line's error) is another edge
-BLUR_REACH_PX = 1.0  # a wall's far edge blurs this far beyond it
 BAND_MM = 0.12  # a shadow or narrow wall band this wide (mm) beside a face edge hides its inner edge from the ridge test
 
 
@@ -492,41 +491,6 @@ def _not_wall(off: np.ndarray, wall: np.ndarray, face: float, ppm: float) -> np.
     return ~(visible & (out_cand > 0.5 * out_wall[:, None]))
 
 
-def _not_neighbours_wall(H, size, depth, v, base, nrm, seg, off, face, ppm) -> np.ndarray:
-    """(n, k) True where a candidate is not on the outer half of a *neighbouring* segment's wall.
-
-    Near a kink a flank's profiles cross the next segment's wall as the photo shows it (the
-    segment and its copy ``depth`` below, shifted by the camera's view): a root's 3 px wall
-    beside a flank whose own wall is hidden (validation DBL-A-s3000502: the flank's line tilted
-    3.4 px out at the kink, 0.114 -> 0.056 mm). A candidate in the outer half of that band, where
-    the band is a visible wall, belongs to it (as ``_not_wall`` says for the profile's own)."""
-    keep = np.ones(off.shape, bool)
-    back = back_copy(H, size, depth, v)
-    shift = back - v  # per vertex, mm: where the photo shows the wall's far edge
-    reach = np.hypot(shift[:, 0], shift[:, 1]) + CURVE_SEARCH_PX / ppm
-    for step in (-1, 1):
-        nb = seg + step
-        shared = seg + (step > 0)  # the vertex the profile's segment shares with that neighbour
-        rows = np.flatnonzero((nb >= 0) & (nb < len(v) - 1)
-                              & (np.hypot(*(base - v[np.clip(shared, 0, len(v) - 1)]).T) <= reach[np.clip(shared, 0, len(v) - 1)]))
-        if len(rows) == 0:
-            continue
-        k = nb[rows]
-        a, d = v[k], v[k + 1] - v[k]
-        D = 0.5 * (shift[k] + shift[k + 1])
-        n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
-        visible = (-face * np.einsum("ij,ij->i", D, n)) > WALL_MIN_PX / ppm
-        det = d[:, 0] * D[:, 1] - d[:, 1] * D[:, 0]
-        det = np.where(np.abs(det) < 1e-12, np.nan, det)
-        rel = base[rows, None, :] + np.nan_to_num(off[rows])[:, :, None] * nrm[rows, None, :] - a[:, None, :]
-        al = (rel[..., 0] * D[:, None, 1] - rel[..., 1] * D[:, None, 0]) / det[:, None]  # along the segment, 0..1
-        be = (d[:, None, 0] * rel[..., 1] - d[:, None, 1] * rel[..., 0]) / det[:, None]  # across its band, 0 face .. 1 far edge
-        width = np.hypot(D[:, 0], D[:, 1])[:, None]
-        hit = visible[:, None] & (al >= 0) & (al <= 1) & (be > 0.5) & (be * width < width + BLUR_REACH_PX / ppm)
-        keep[rows] &= ~hit
-    return keep
-
-
 def face_side(blank: BlankSpec, name: str) -> float:
     """+1 where the key's face lies on the +normal (+y) side of curve ``name``, else -1.
 
@@ -719,7 +683,6 @@ def snap_polyline(
         if size is not None and wall_depth > 0:
             wall = wall_offsets(H, size, wall_depth, base, nrm)
             usable &= _not_wall(off, wall, face, ppm)
-            usable &= _not_neighbours_wall(H, size, wall_depth, vv, base, nrm, seg, off, face, ppm)
             band = -face * wall * ppm  # px the wall shows outside the face
             merged = (band >= WALL_MIN_PX) & (band <= MERGED_WALL_PX) & inside
             if merged.any():

@@ -64,15 +64,6 @@ def _implied_focal(Hc: np.ndarray, w: int) -> float:
     return PRIOR_FOCAL_FRAC * w
 
 
-def back_copy(H: np.ndarray, size: tuple[int, int], thickness: float, base: np.ndarray) -> np.ndarray:
-    """(n, 2) face-plane mm where the photo shows the points ``base`` (n, 2) mm copied
-    ``thickness`` below the face (a wall's far edge)."""
-    K, R, t = camera_from_homography(H, size)
-    cam = np.column_stack([base, np.full(len(base), -thickness)]) @ R.T + t
-    uvw = cam @ K.T
-    return apply_h(np.linalg.inv(H), uvw[:, :2] / uvw[:, 2:3])
-
-
 def wall_offsets(
     H: np.ndarray, size: tuple[int, int], thickness: float, base: np.ndarray, normal: np.ndarray,
     focal: float | None = None,

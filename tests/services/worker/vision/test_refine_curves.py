@@ -180,22 +180,3 @@ def test_a_smooth_path_averages_out_the_clicks_where_the_photo_says_nothing():
     smooth, _, _ = _fit_vertices(off, np.zeros_like(off), seg, par, nrm, k, 1.0, none, inside, path=clicks)
     assert np.allclose(kept, 0.0)
     assert rms(clicks + smooth) < 0.6 * rms(clicks), (rms(clicks), rms(clicks + smooth))
-
-
-def test_a_candidate_on_the_next_segments_wall_is_not_the_face_edge(monkeypatch):
-    """Near a kink a flank's profile crosses the next segment's wall as the photo shows it: a
-    candidate on the outer half of that band is the wall, not the flank's face edge; the face
-    edge itself, and an edge beyond the band, stay."""
-    import services.worker.vision.refine as refine
-
-    ppm = 20.0
-    # face above (+y, face = +1): a root along y = 0 from x = 1 to 2, a flank rising to its left
-    v = np.array([[0.0, 1.0], [1.0, 0.0], [2.0, 0.0]])
-    shift = np.array([0.05, -0.15])  # the root's wall shows 3 px below it (outside the face)
-    monkeypatch.setattr(refine, "back_copy", lambda H, size, depth, pts: pts + shift)
-    # a profile of the flank (segment 0) next to the kink, looking straight across the root
-    base, nrm = np.array([[1.05, 0.0]]), np.array([[0.0, 1.0]])
-    # candidates (mm): on the face edge, in the outer half of the root's wall, well beyond the wall
-    off = np.array([[0.0, -0.12, -0.4]])
-    keep = refine._not_neighbours_wall(None, (100, 100), 1.0, v, base, nrm, np.array([0]), off, 1.0, ppm)
-    assert keep[0, 0] and not keep[0, 1] and keep[0, 2]

@@ -1,10 +1,10 @@
-"""walls.py: the wall's far edge and the camera fit, on a homography made by a known camera."""
+"""walls.py: the wall's far edge, on a homography made by a known camera."""
 
 import numpy as np
 import pytest
 
 from services.worker.vision.edges import apply_h
-from services.worker.vision.walls import back_copy, camera_from_homography, wall_offsets
+from services.worker.vision.walls import camera_from_homography, wall_offsets
 
 SIZE = (1600, 1200)
 
@@ -20,16 +20,15 @@ def _camera(tilt_deg: float):
     return K, R, t, H / H[2, 2]
 
 
-def test_back_copy_is_the_point_below_the_face_seen_by_the_camera_and_agrees_with_wall_offsets():
+def test_the_wall_ends_where_the_camera_sees_the_point_below_the_face():
     K, R, t, H = _camera(25.0)
     base = np.array([[5.0, 0.0], [20.0, 9.0]])
-    back = back_copy(H, SIZE, 2.0, base)
     cam = np.column_stack([base, np.full(2, -2.0)]) @ R.T + t
     px = cam @ K.T
-    expected = apply_h(np.linalg.inv(H), px[:, :2] / px[:, 2:3])
-    assert back == pytest.approx(expected, abs=0.02)  # the camera is recovered from H up to its noise
+    back = apply_h(np.linalg.inv(H), px[:, :2] / px[:, 2:3])
     normal = np.array([[0.0, -1.0], [0.0, 1.0]])
-    assert wall_offsets(H, SIZE, 2.0, base, normal) == pytest.approx(np.einsum("ij,ij->i", back - base, normal), abs=1e-9)
+    # the camera is recovered from H up to its noise
+    assert wall_offsets(H, SIZE, 2.0, base, normal) == pytest.approx(np.einsum("ij,ij->i", back - base, normal), abs=0.02)
 
 
 def test_a_given_focal_length_poses_the_camera_exactly_where_the_implied_one_is_not_asked():
