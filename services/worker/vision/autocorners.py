@@ -326,6 +326,22 @@ SIDES = ("lower", "upper", "tip", "shoulder")
 CORNER_LINES = (("lower", "shoulder"), ("lower", "tip"), ("upper", "tip"), ("upper", "shoulder"))  # O, P, R, Q
 
 
+def _outlines_with(lines: dict, name: str, cands, quad: np.ndarray, w: float) -> list[np.ndarray]:
+    """The outlines (4, 2) px made of ``lines`` with line ``name`` replaced by each candidate
+    (a, b, c); none for a candidate that crosses another line (a corner moved further than
+    twice the width ``w`` from ``quad``'s)."""
+    outlines = []
+    for abc in cands:
+        trial = dict(lines, **{name: abc})
+        pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
+        if any(p is None for p in pts):
+            continue
+        new = np.array(pts, float)
+        if np.max(np.hypot(*(new - quad).T)) <= 2 * w:
+            outlines.append(new)
+    return outlines
+
+
 def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.BladeModel, ratio: float, rng,
                   names: tuple[str, ...], reach: float, faint: tuple[str, ...] = (),
                   extra: dict | None = None) -> tuple[np.ndarray, float]:
@@ -346,15 +362,7 @@ def _camera_lines(gray: np.ndarray, quad: np.ndarray, cost: float, m: bladefind.
         if name in faint:
             cands += _faint_edges(gray, a, b, reach, ENDS_FAINT)
         cands += (extra or {}).get(name, [])
-        outlines = []
-        for abc in cands:
-            trial = dict(lines, **{name: abc})
-            pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
-            if any(p is None for p in pts):
-                continue
-            new = np.array(pts, float)
-            if np.max(np.hypot(*(new - quad).T)) <= 2 * w:  # else the line crossed another: no outline
-                outlines.append(new)
+        outlines = _outlines_with(lines, name, cands, quad, w)
         if outlines:
             costs = camera_check.camera_costs(np.array(outlines), size, ratio)
             k = int(np.argmin(costs))
@@ -447,17 +455,7 @@ def _camera_rescue(gray: np.ndarray, quad: np.ndarray, uppers: list[np.ndarray],
     lines = {k: _line_through(dict(zip(CORNER_NAMES, quad, strict=True)), k) for k in SIDES}
     # only the upper edge: the other lines' silhouette is the camera repair's choice already,
     # which a wrong tip can fool with a wrong lower edge that the face pass then mended
-    cands = {"upper": list(uppers) + _upper_turns(gray, quad, m)}
-    outlines = []
-    for name, found in cands.items():
-        for abc in found:
-            trial = dict(lines, **{name: abc})
-            pts = [intersect(trial[x], trial[y]) for x, y in CORNER_LINES]
-            if any(p is None for p in pts):
-                continue
-            new = np.array(pts, float)
-            if np.max(np.hypot(*(new - quad).T)) <= 2 * w:  # else the line crossed another: no outline
-                outlines.append(new)
+    outlines = _outlines_with(lines, "upper", list(uppers) + _upper_turns(gray, quad, m), quad, w)
     if not outlines:
         return quad
     costs = camera_check.camera_costs(np.array(outlines), size, ratio)
