@@ -245,6 +245,16 @@ def _frontal_coded_blade(blank, band: bool):
     return f.photo(), f.quad
 
 
+def _upper_turned(truth: np.ndarray, m, px: float) -> np.ndarray:
+    """``truth``'s outline with its upper line turned about the middle of the shoulder's uncut
+    stretch, R moved ``px`` into the blade along the tip."""
+    at = 0.5 * sum(m.upper_uncut)
+    wrong = truth.copy()
+    wrong[2] = truth[2] + np.array([0.0, px])
+    wrong[3] = truth[3] - np.array([0.0, px * at / (1 - at)])
+    return wrong
+
+
 @pytest.mark.parametrize("band", [False, True])
 def test_a_coded_upper_edge_turns_about_its_shoulder_stretch_onto_its_tip_stretch(band):
     """An upper line right next to the shoulder but 12 px off at the tip (its few straight mm
@@ -253,10 +263,7 @@ def test_a_coded_upper_edge_turns_about_its_shoulder_stretch_onto_its_tip_stretc
     img, truth = _frontal_coded_blade(blank, band)
     m = ac._Blade(blank)
     # the line turned about the shoulder stretch's middle: R 12 px into the blade along the tip
-    at = 0.5 * sum(m.upper_uncut)
-    wrong = truth.copy()
-    wrong[2] = truth[2] + np.array([0.0, 12.0])
-    wrong[3] = truth[3] - np.array([0.0, 12.0 * at / (1 - at)])
+    wrong = _upper_turned(truth, m, 12.0)
     turned = ac._upper_pivot(img, wrong, m)
     assert turned is not None
     quad, sigma = turned
@@ -408,10 +415,7 @@ def test_a_coded_upper_edge_far_off_at_the_tip_is_turned_onto_its_tip_stretch_wh
     blank = seeded_blanks()["KW1"]
     img, truth = _frontal_coded_blade(blank, False)
     m = ac._Blade(blank)
-    at = 0.5 * sum(m.upper_uncut)
-    wrong = truth.copy()
-    wrong[2] = truth[2] + np.array([0.0, 30.0])
-    wrong[3] = truth[3] - np.array([0.0, 30.0 * at / (1 - at)])
+    wrong = _upper_turned(truth, m, 30.0)
     fixed = ac._camera_rescue(img, wrong, [ac._line_through(dict(zip(ac.CORNER_NAMES, wrong, strict=True)), "upper")], m,
                               blank.length / blank.width)
     assert np.max(np.hypot(*(fixed - truth).T)) < 0.5
