@@ -732,6 +732,13 @@ class FineCorners:
     sigma_px: dict[str, float]
 
 
+def _polished(gray: np.ndarray, blank: BlankSpec, quad: np.ndarray, f_fine: float) -> tuple[dict, dict, dict]:
+    """``refine_corners`` from a repaired outline ``quad`` (4, 2) on the reduced photo: its
+    corners, modes and sigmas (in the full photo's px)."""
+    cr = rf.refine_corners(gray, blank, dict(zip(CORNER_NAMES, map(tuple, quad), strict=True)))
+    return cr.corners, cr.mode, {n: v / f_fine for n, v in cr.sigma_px.items()}
+
+
 def fine_corners(image: np.ndarray, blank: BlankSpec, quad: np.ndarray, *, refine: bool = True) -> FineCorners:
     """The fine stages (silhouette, camera repair, face passes, polish, the upper edge's turn
     and the ends' repair) from any outline O, P, R, Q ``quad`` (full-photo px) of a (h, w[, 3])
@@ -797,18 +804,14 @@ def _fine(fine_gray: np.ndarray, f_fine: float, blank: BlankSpec, quad_fine: np.
     uppers.append(_line_through(sil, "upper"))
     rescued = _camera_rescue(fine_gray, quad_face, uppers, m, blank.length / blank.width)
     if rescued is not quad_face:
-        cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, rescued), strict=True)))
-        face, modes = cr.corners, cr.mode
-        sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
+        face, modes, sigma = _polished(fine_gray, blank, rescued, f_fine)
     # its own random draws, like the silhouette's repair
     quad_face = rf.corners_array(face)
     ends = quad_face
     if _ends_judged(blank, modes):
         ends = _camera_ends(fine_gray, quad_face, m, blank.length / blank.width, np.random.default_rng(2))
     if ends is not quad_face:
-        cr = rf.refine_corners(fine_gray, blank, dict(zip(CORNER_NAMES, map(tuple, ends), strict=True)))
-        face, modes = cr.corners, cr.mode
-        sigma = {n: v / f_fine for n, v in cr.sigma_px.items()}
+        face, modes, sigma = _polished(fine_gray, blank, ends, f_fine)
         face, sigma = _turn_upper(fine_gray, face, sigma, m, f_fine)
     return FineCorners(_scale_corners(face, f_fine, 1.0), coarse, dict(modes), sigma)
 
