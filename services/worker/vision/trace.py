@@ -41,6 +41,7 @@ from shared.schemas.blank import BlankSpec
 COLOUR_MIN_NOISE = 0.05  # grey levels per px: a chroma channel flatter than this carries no colour (a grey photo)
 SUPPORT_CAP = 10.0  # SNR units: beyond this an edge is simply "there" (a glint cannot outvote a flank)
 MAX_SLOPE = 2.0  # |dy/dx| the path may take (a row per column each): a 53-degree cutter's flank
+STEEP_TAN = float(np.tan(np.arctan(MAX_SLOPE) + np.radians(12)))  # an edge steeper than the path can go (12 degrees of slack) is not this curve
 SLOPE_PRICE = 0.35  # SNR units per row of rise per column: a mild preference for straight
 MAX_TRACE_PPM = 30.0  # a sharper photo is traced at half its resolution (then snapped at full)
 MAX_PARALLAX = np.tan(np.radians(60))  # the wall's far edge is at most this many depths away
@@ -218,6 +219,29 @@ def _colour(planes: np.ndarray | None, d: float, axis: np.ndarray | None = None)
     return Colour(gx, gy, _noise(gy), _step_edges(q))
 
 
+def _blade_grid(H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float):
+    """A blade-frame grid a pixel apart: (d mm per px, xs, ys, M), M mapping grid (j, i) to
+    photo px (for ``cv2.warpPerspective`` with ``WARP_INVERSE_MAP``)."""
+    d = 1.0 / ppm
+    xs = np.arange(x0, x1 + 1e-9, d)
+    ys = np.arange(y0, y1 + 1e-9, d)
+    return d, xs, ys, H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+
+
+def _grid_chroma(bgr: np.ndarray, H: np.ndarray, M: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                 x1: float, y1: float) -> np.ndarray | None:
+    """The photo's chroma on the grid (``_blade_grid`` over x0..x1, y0..y1 mm) as (C, R, 2),
+    smoothed as the grey raster, converting only the photo's box the band covers; None for a
+    grey photo."""
+    x0, y0 = xs[0], ys[0]
+    planes, c0 = _chroma_box(bgr, apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
+    if planes is None:
+        return None
+    pl = cv2.warpPerspective(planes, _shift(c0) @ M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
+    return cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8)
+
+
 def _step_edges(img: np.ndarray) -> np.ndarray:
     """(C, R) bool: brighter on one side than on the other a few rows away, monotonically: an
     edge, not a scratch or a thin line, whose crest is as bright on both sides (as edges.find_edges)."""
@@ -276,12 +300,9 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
         # pyrDown: small pixel (i, j) is the 5-tap mean centred on crop pixel (2i, 2j)
         T = np.array([[0.5, 0, -0.5 * c0[0]], [0, 0.5, -0.5 * c0[1]], [0, 0, 1.0]])
         return rectify(small, T @ H, 0.5 * ppm, x0, x1, y0, y1, small_bgr)
-    d = 1.0 / ppm
-    xs = np.arange(x0, x1 + 1e-9, d)
-    ys = np.arange(y0, y1 + 1e-9, d)
     # raster pixel (j, i) is blade point (xs[j], ys[i]); one warp samples them all (bilinear,
     # edge values outside, as edges.sample: the same interpolation without a per-point map)
-    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    d, xs, ys, M = _blade_grid(H, ppm, x0, x1, y0, y1)
     img = cv2.warpPerspective(gray, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_REPLICATE).T.astype(np.float32)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
@@ -289,12 +310,7 @@ def rectify(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y
     gy = np.gradient(img, d, axis=1)
     # A scratch or a thin line also has a gradient crest, but the photo is about as bright on
     # both sides of it: compare the brightness a few pixels either side (as edges.find_edges).
-    colour = None
-    planes, c0 = (None, None) if bgr is None else _chroma_box(bgr, apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
-    if planes is not None:
-        pl = cv2.warpPerspective(planes, _shift(c0) @ M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
-        colour = _colour(cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8), d)
+    colour = None if bgr is None else _colour(_grid_chroma(bgr, H, M, xs, ys, x1, y1), d)
     return Raster(xs, ys, gx, gy, _noise(gy), ppm, _step_edges(img), colour=colour)
 
 
@@ -306,10 +322,7 @@ def _noise(gy: np.ndarray) -> float:
 def full_noise(gray: np.ndarray, H: np.ndarray, ppm: float, x0: float, x1: float, y0: float, y1: float) -> float:
     """The gradient noise at the photo's full resolution over a blade-frame band (a ribbon along an
     edge is mostly edge and cannot tell it), sampled and smoothed as ``rectify`` does."""
-    d = 1.0 / ppm
-    xs = np.arange(x0, x1 + 1e-9, d)
-    ys = np.arange(y0, y1 + 1e-9, d)
-    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
+    d, xs, ys, M = _blade_grid(H, ppm, x0, x1, y0, y1)
     img = cv2.warpPerspective(gray, M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.8, sigmaY=0.8)
@@ -322,16 +335,10 @@ def full_colour(bgr: np.ndarray | None, H: np.ndarray, ppm: float, x0: float, x1
     band (for a ribbon, as ``full_noise``), or None for a grey photo."""
     if bgr is None:
         return None
-    planes, c0 = _chroma_box(bgr, apply_h(H, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
-    if planes is None:
+    d, xs, ys, M = _blade_grid(H, ppm, x0, x1, y0, y1)
+    pl = _grid_chroma(bgr, H, M, xs, ys, x1, y1)
+    if pl is None:
         return None
-    d = 1.0 / ppm
-    xs = np.arange(x0, x1 + 1e-9, d)
-    ys = np.arange(y0, y1 + 1e-9, d)
-    M = H @ np.array([[d, 0.0, xs[0]], [0.0, d, ys[0]], [0.0, 0.0, 1.0]])
-    pl = cv2.warpPerspective(planes, _shift(c0) @ M, (len(xs), len(ys)), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                             borderMode=cv2.BORDER_REPLICATE).transpose(1, 0, 2).astype(np.float32)
-    pl = cv2.GaussianBlur(pl, (0, 0), sigmaX=0.8, sigmaY=0.8)
     axis = colour_axis(pl, d)
     if axis is None:
         return None
@@ -345,16 +352,6 @@ def _smooth_slope(y: np.ndarray, x: np.ndarray, ppm: float) -> np.ndarray:
     if len(m) > n:
         m = np.convolve(np.pad(m, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, mode="valid")
     return m
-
-
-def _shift_rows(a: np.ndarray, s: np.ndarray, rows: slice | None = None) -> np.ndarray:
-    """a[c, r + s[c]] (0 beyond the raster), for a per-column integer shift s (C,), at the rows r
-    in ``rows`` (all by default)."""
-    r0, r1 = (0, a.shape[1]) if rows is None else (rows.start, rows.stop)
-    r = np.arange(r0, r1)[None, :] + s[:, None]
-    valid = (r >= 0) & (r < a.shape[1])
-    out = np.take_along_axis(a, np.clip(r, 0, a.shape[1] - 1), axis=1)
-    return np.where(valid, out, 0.0)
 
 
 @dataclass
@@ -597,11 +594,11 @@ def edge_search(
     # a ribbon's rows follow the traced path's slope: a path there only departs from it gently
     K = int(np.floor(MAX_SLOPE + 1e-9)) if near is None else RIBBON_RISE
     shifts = np.arange(-K, K + 1)
-    steep_ok = np.abs(ras.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(ras.gy)
+    steep_ok = np.abs(ras.gx) <= STEEP_TAN * np.abs(ras.gy)
     col = ras.colour
     cs = int(np.argmax(through)) if through.any() else C  # the through columns: x beyond a threshold
     if col is not None:
-        col_along = (np.abs(col.gx) <= np.tan(np.arctan(MAX_SLOPE) + np.radians(12)) * np.abs(col.gy)) & col.step
+        col_along = (np.abs(col.gx) <= STEEP_TAN * np.abs(col.gy)) & col.step
 
     def build(slope: np.ndarray | None) -> tuple[dict, np.ndarray]:
         """The supports S (per polarity) and |gradient| A, walls at the step's or ``slope`` (C,)."""
